@@ -1,0 +1,307 @@
+"""The ``ribpath`` command line (commands in DESIGN.md's CLI contract; plugins add more)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import traceback
+from collections.abc import Callable
+from pathlib import Path as FsPath
+from typing import Any
+
+from rich.console import Console
+
+from ribpath import __version__
+from ribpath.errors import RibpathError
+from ribpath.registry import ENV_PLUGINS, Registry, params_schema, plugin_filter
+
+Handler = Callable[[argparse.Namespace, Registry], int]
+console = Console(stderr=True, highlight=False)
+
+
+class Commands:
+    """What ``ribpath_cli`` receives: a way to add (sub-)commands."""
+
+    def __init__(self, sub: argparse._SubParsersAction, groups: dict[str, Any]) -> None:
+        self._sub, self._groups = sub, groups
+
+    def add(
+        self, name: str, help: str, handler: Handler, parent: str | None = None
+    ) -> argparse.ArgumentParser:
+        sub = self._groups[parent] if parent else self._sub
+        if name in sub.choices:
+            raise RibpathError(f"command '{' '.join(filter(None, [parent, name]))}' exists twice")
+        parser = sub.add_parser(name, help=help, description=help)
+        parser.set_defaults(handler=handler)
+        return parser
+
+
+def _write_json(path: str | None, data: dict[str, Any]) -> None:
+    if path:
+        target = FsPath(path)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{target.name}.tmp")
+        tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
+        tmp.replace(target)
+
+
+# ------------------------------------------------------------------ commands
+
+
+def cmd_plugins(args: argparse.Namespace, registry: Registry) -> int:
+    rows = [
+        {
+            "id": m.id,
+            "stage": m.stage,
+            "plugin": m.plugin,
+            "version": m.version,
+            "summary": m.summary,
+            "params": params_schema(m.params) if args.json else None,
+        }
+        for m in registry.methods.values()
+    ]
+    if args.json:
+        plugins = [p.__dict__ for p in registry.plugins.values()]
+        print(json.dumps({"plugins": plugins, "methods": rows}, indent=1, default=str))
+        return 0
+    from rich.table import Table
+
+    table = Table("id", "stage", "plugin", "version", "summary")
+    for r in rows:
+        table.add_row(r["id"], r["stage"], r["plugin"], r["version"], r["summary"])
+    Console().print(table)
+    return 0
+
+
+def cmd_run(args: argparse.Namespace, registry: Registry) -> int:
+    from ribpath.inputs import import_scene, load_patient, load_template
+    from ribpath.pipeline import Runner, apply_overrides, load_pipeline, run_summary
+    from ribpath.render.report import write_report
+    from ribpath.scene import Scene
+
+    swaps = {k: v for k, v in (("registration", args.registration),
+                               ("us_segmentation", args.segmentation)) if v}  # fmt: skip
+    config = apply_overrides(load_pipeline(args.pipeline), args.set, swaps)
+    runner = Runner(registry, config, until=args.until)
+    scene = Scene()
+    import_scene(scene, load_template(args.template), prefix_ground_truth="template_")
+    if args.patient:
+        import_scene(scene, load_patient(args.patient))
+    out = FsPath(args.output)
+    with console.status("running") as status:
+        runner.on_step = lambda step, method: status.update(f"step {step}: {method}")
+        runner.run(scene, out / "scene")
+    report = write_report(scene, registry, out / "report.html", title="ribpath run")
+    summary = run_summary(scene)
+    _write_json(args.json, summary)
+    console.print(f"scene: {out / 'scene'}  report: {report}")
+    err = summary.get("path_error_mm")
+    if err:
+        console.print(f"path error: {err['mean']:.2f} ± {err['sd']:.2f} mm (max {err['max']:.2f})")
+    return 0
+
+
+def cmd_register(args: argparse.Namespace, registry: Registry) -> int:
+    from ribpath.inputs import read_points
+    from ribpath.pipeline import jsonable, parse_value
+    from ribpath.scene import Node, Provenance, Scene
+
+    method = registry.method(args.method, stage="registration")
+    values = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise RibpathError(f"--set {item!r}: expected PARAM=VALUE")
+        values[key.strip()] = parse_value(value.strip())
+    params = registry.make_params(method, values, "register")
+    moving, fixed = read_points(args.moving), read_points(args.fixed)
+    with console.status(f"registering with {method.id}"):
+        out, seconds = registry.run_method(method, {"moving": moving, "fixed": fixed}, params,
+                                           "register")  # fmt: skip
+    prov = Provenance(method.id, method.plugin, method.version, params.model_dump(mode="json"),
+                      seconds, ["moving", "fixed"])  # fmt: skip
+    meta = {"from": "template", "to": "patient"}
+    scene = Scene([
+        Node("moving", "points", moving, "template", {"source": str(args.moving)}),
+        Node("fixed", "points", fixed, "patient", {"source": str(args.fixed)}),
+        Node("transform", "transform", out["transform"], "none", meta, prov),
+        Node("registered_points", "points", out["moved"], "patient", {}, prov),
+    ])  # fmt: skip
+    scene.meta["register"] = jsonable(out.get("diagnostics", {}))
+    scene.save(args.output)
+    diag = out.get("diagnostics", {})
+    summary = {
+        "method": method.id,
+        "seconds": round(seconds, 4),
+        "iterations": diag.get("iterations"),
+        "points_moving": moving.n_points,
+        "points_fixed": fixed.n_points,
+        "diagnostics": jsonable(diag),
+    }
+    _write_json(args.json, summary)
+    console.print(f"{method.id}: {seconds:.2f} s, wrote {args.output}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace, registry: Registry) -> int:
+    from ribpath.render.report import write_report
+    from ribpath.scene import Scene
+
+    scene = Scene.load(args.scene)
+    with console.status("rendering"):
+        path = write_report(scene, registry, args.output, title=f"ribpath report: {args.scene}")
+    console.print(f"wrote {path}")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace, registry: Registry) -> int:
+    from ribpath.scene import Scene
+
+    scene = Scene.load(args.scene)
+    print(f"{args.scene}: valid scene, {len(scene)} nodes ({', '.join(scene.ids)})")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace, registry: Registry) -> int:
+    from ribpath.demo import run_demo
+
+    return run_demo(registry, FsPath(args.output), console)
+
+
+def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
+    raise RibpathError(
+        "benchmark: no plugin provides the cohort benchmark yet (it needs the phantom, "
+        "path_transfer and evaluation methods)"
+    )
+
+
+def build_parser(registry: Registry) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ribpath", description="Map an intercostal US scanning path from a CT template "
+        "onto a patient by registering costal-cartilage point clouds.")  # fmt: skip
+    parser.add_argument("--version", action="version", version=f"ribpath {__version__}")
+    parser.add_argument("--plugins", help=f"limit plugins: a,b loads only a and b; -c leaves c "
+                        f"out (same as {ENV_PLUGINS})")  # fmt: skip
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    groups: dict[str, Any] = {}
+    for name, help_ in (("phantom", "make synthetic template/patient scenes"),
+                        ("train", "train a method's model")):  # fmt: skip
+        g = sub.add_parser(name, help=help_, description=help_)
+        groups[name] = g.add_subparsers(dest=f"{name}_command", metavar="WHAT")
+        g.set_defaults(handler=_group_help(g, name))
+    commands = Commands(sub, groups)
+
+    p = commands.add("plugins", "list installed plugins and methods", cmd_plugins)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+    p = commands.add("run", "run the chain on a template and a patient", cmd_run)
+    p.add_argument("--template", required=True, help="scene folder, CT file or DICOM folder")
+    p.add_argument("--patient", help="scene folder or .seq.mha sweep")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("--pipeline", help="pipeline TOML (default: the shipped one)")
+    p.add_argument("--registration", help="registration method id")
+    p.add_argument("--segmentation", help="us_segmentation method id")
+    p.add_argument("--until", help="stop after this stage")
+    p.add_argument("--set", action="append", default=[], metavar="STEP.PARAM=VALUE")
+    p.add_argument("--json", metavar="FILE", help="write a summary JSON")
+
+    p = commands.add("register", "register two point sets with any registration method",
+                     cmd_register)  # fmt: skip
+    p.add_argument("moving", help="moving points (.vtp/.ply/.txt/.npy)")
+    p.add_argument("fixed", help="fixed points (.vtp/.ply/.txt/.npy)")
+    p.add_argument("--method", required=True, help="registration method id")
+    p.add_argument("-o", "--output", required=True, help="output scene folder")
+    p.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE")
+    p.add_argument("--json", metavar="FILE", help="write a summary JSON")
+
+    p = commands.add("report", "render a scene into one HTML file", cmd_report)
+    p.add_argument("scene")
+    p.add_argument("-o", "--output", required=True)
+
+    p = commands.add("validate", "check a scene folder (manifest, paths, hashes, contents)",
+                     cmd_validate)  # fmt: skip
+    p.add_argument("scene")
+
+    p = commands.add("demo", "run the whole chain on embedded default data", cmd_demo)
+    p.add_argument("-o", "--output", default="demo-out")
+
+    p = commands.add("benchmark", "score registration methods over a phantom cohort",
+                     cmd_benchmark)  # fmt: skip
+    for flag in ("--templates", "--patients", "--seed"):
+        p.add_argument(flag, type=int, default=1)
+    p.add_argument("--methods")
+    p.add_argument("--segmentation")
+    p.add_argument("-o", "--output")
+    p.add_argument("--json")
+    p.add_argument("--executor", choices=["local", "dask"], default="local")
+    p.add_argument("--scheduler")
+
+    for impl in registry.pm.hook.ribpath_cli.get_hookimpls():
+        try:
+            impl.function(commands=commands)
+        except RibpathError:
+            raise
+        except Exception as exc:
+            raise RibpathError(
+                f"plugin '{impl.plugin_name}' failed adding commands: {type(exc).__name__}: {exc}"
+            ) from None
+    return parser
+
+
+def _group_help(parser: argparse.ArgumentParser, name: str) -> Handler:
+    def handler(args: argparse.Namespace, registry: Registry) -> int:
+        parser.print_help(sys.stderr)
+        if not parser._subparsers or not getattr(args, f"{name}_command", None):
+            console.print(f"ribpath {name}: choose a sub-command (installed plugins add them)")
+        return 2
+
+    return handler
+
+
+def _plugins_flag(argv: list[str]) -> str | None:
+    for i, a in enumerate(argv):
+        if a == "--plugins" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--plugins="):
+            return a.split("=", 1)[1]
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        flag = _plugins_flag(argv)
+        if flag is not None:
+            only, exclude = plugin_filter(flag)
+            registry = Registry(only=only, exclude=exclude)
+        else:
+            registry = Registry()
+        parser = build_parser(registry)
+        args = parser.parse_args(argv)
+        if not getattr(args, "handler", None):
+            parser.print_help()
+            return 2
+        return int(args.handler(args, registry) or 0)
+    except RibpathError as exc:
+        console.print(f"error: {exc}", markup=False, style="red", soft_wrap=True)
+        return 1
+    except KeyboardInterrupt:
+        console.print("interrupted")
+        return 130
+    except Exception as exc:  # one line, not a traceback, unless asked for
+        if os.environ.get("RIBPATH_DEBUG"):
+            traceback.print_exc()
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        console.print(
+            f"error: internal error {type(exc).__name__}: {exc} (at {FsPath(where.filename).name}:"
+            f"{where.lineno}; set RIBPATH_DEBUG=1 for the traceback)",
+            markup=False,
+            soft_wrap=True,
+        )
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""``ribpath demo``: make a phantom template and patient, run the chain, write the report."""
+
+from __future__ import annotations
+
+from pathlib import Path as FsPath
+
+from rich.console import Console
+
+from ribpath.errors import RibpathError
+from ribpath.inputs import import_scene
+from ribpath.pipeline import Runner, load_pipeline, run_summary
+from ribpath.registry import Registry
+from ribpath.render.report import write_report
+from ribpath.scene import Scene
+from ribpath.stages import CHAIN
+
+TEMPLATE_SOURCE, PATIENT_SOURCE = "phantom.template", "phantom.patient"
+
+
+def _source(registry: Registry, method_id: str, seed: int, out: FsPath) -> Scene:
+    method = registry.method(method_id, stage="source")
+    params = registry.make_params(method, {"seed": seed}, method_id)
+    outputs, _ = registry.run_method(method, {}, params, method_id)
+    scene = Scene(outputs["nodes"])
+    scene.save(out)
+    return scene
+
+
+def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
+    """Run every stage whose method is installed, in chain order, and report."""
+    if TEMPLATE_SOURCE not in registry.methods:
+        raise RibpathError(f"demo needs method '{TEMPLATE_SOURCE}' (the phantom plugin)")
+    config = load_pipeline()
+    available = []
+    for step in config.steps:
+        if step.method not in registry.methods:
+            break
+        available.append(step.stage)
+    missing = [s for s in CHAIN if s not in available]
+    with console.status("making phantom template and patient"):
+        template = _source(registry, TEMPLATE_SOURCE, 1, out / "template")
+        patient = _source(registry, PATIENT_SOURCE, 2, out / "patient") if (
+            PATIENT_SOURCE in registry.methods) else Scene()  # fmt: skip
+    scene = Scene()
+    import_scene(scene, template, prefix_ground_truth="template_")
+    import_scene(scene, patient)
+    if available:
+        runner = Runner(registry, config, until=available[-1])
+        with console.status("running") as status:
+            runner.on_step = lambda step, method: status.update(f"step {step}: {method}")
+            runner.run(scene, out / "scene")
+    else:
+        scene.save(out / "scene")
+    if missing:
+        console.print(f"not installed yet, skipped: {', '.join(missing)}")
+    report = write_report(scene, registry, out / "report.html", title="ribpath demo")
+    err = run_summary(scene).get("path_error_mm")
+    line = f"mean path error {err['mean']:.2f} mm" if err else "no path error (chain incomplete)"
+    console.print(f"demo: {line}; report: {report}")
+    return 0

@@ -1,0 +1,48 @@
+"""Geometry several plugins need: rigid fits, PCA frames, nearest-neighbour distances."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """The 4 x 4 rigid transform minimising the (weighted) squared distance source -> target.
+
+    Rows of ``source`` and ``target`` correspond. Reflections are excluded (det R = +1).
+    """
+    src, dst = np.asarray(source, float), np.asarray(target, float)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
+        raise ValueError(f"kabsch needs two N x 3 arrays with N >= 3, got {src.shape}, {dst.shape}")
+    w = np.ones(len(src)) if weights is None else np.asarray(weights, float)
+    w = w / w.sum()
+    cs, cd = w @ src, w @ dst
+    h = (src - cs).T @ ((dst - cd) * w[:, None])
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = r, cd - r @ cs
+    return m
+
+
+def pca_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroid, principal axes (rows, by decreasing variance, right-handed) and variances."""
+    pts = np.asarray(points, float)
+    centre = pts.mean(axis=0)
+    var, vec = np.linalg.eigh(np.cov((pts - centre).T))
+    order = np.argsort(var)[::-1]
+    axes = vec[:, order].T
+    if np.linalg.det(axes) < 0:
+        axes[2] *= -1
+    return centre, axes, var[order]
+
+
+def nearest_distances(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Distance from each of ``points`` to its nearest point of ``reference`` (mm)."""
+    return cKDTree(np.asarray(reference, float)).query(np.asarray(points, float))[0]
+
+
+def chamfer(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric mean nearest-neighbour distance between two clouds (mm)."""
+    return float((nearest_distances(a, b).mean() + nearest_distances(b, a).mean()) / 2)

@@ -1,0 +1,247 @@
+"""Runs a pipeline (a TOML list of steps) over a scene, saving after every step.
+
+Each step names a stage, the exact id of a method, and params. The runner checks every step
+before running any (installed, right stage, valid params), gathers the step's input nodes,
+runs the method through the registry's isolation wrapper, stores the outputs with provenance
+and saves the scene atomically, so a failing step leaves every earlier result on disk.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from ribpath.errors import ParamsError, PipelineError, RibpathError
+from ribpath.registry import Registry
+from ribpath.scene import Node, Provenance, Scene
+from ribpath.stages import CHAIN, STAGES, Method, Params
+
+
+def jsonable(value: Any) -> Any:
+    """Plain-JSON copy of ``value`` (numpy scalars and arrays become numbers and lists)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+class StepConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    stage: str
+    method: str
+    name: str = ""
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @property
+    def step(self) -> str:
+        return self.name or self.stage
+
+
+class PipelineConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = "pipeline"
+    steps: list[StepConfig]
+
+
+def load_pipeline(path: str | FsPath | None = None) -> PipelineConfig:
+    """Read a pipeline TOML file (the shipped default when ``path`` is None)."""
+    if path is None:
+        text = resources.files("ribpath").joinpath("pipelines/default.toml").read_text()
+        where = "default pipeline"
+    else:
+        where = str(path)
+        try:
+            text = FsPath(path).read_text()
+        except OSError as exc:
+            raise PipelineError(f"{where}: cannot read pipeline file ({exc.strerror})") from None
+    try:
+        config = PipelineConfig.model_validate(tomllib.loads(text))
+    except tomllib.TOMLDecodeError as exc:
+        raise PipelineError(f"{where}: malformed TOML ({exc})") from None
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        raise PipelineError(f"{where}: invalid pipeline at {loc}: {err['msg']}") from None
+    names = [s.step for s in config.steps]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise PipelineError(f"{where}: step names must be unique, repeated: {sorted(dup)}")
+    for s in config.steps:
+        if s.stage not in STAGES:
+            raise PipelineError(f"{where}: step '{s.step}' names unknown stage '{s.stage}'")
+    return config
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value as TOML (numbers, booleans, arrays, quoted strings) or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(
+    config: PipelineConfig, sets: Iterable[str] = (), methods: dict[str, str] | None = None
+) -> PipelineConfig:
+    """Apply ``STEP.PARAM=VALUE`` settings and ``{stage: method id}`` swaps; returns a copy."""
+    config = config.model_copy(deep=True)
+    by_step = {s.step: s for s in config.steps}
+    for stage, method_id in (methods or {}).items():
+        matching = [s for s in config.steps if s.stage == stage]
+        if not matching:
+            raise PipelineError(f"the pipeline has no '{stage}' step to give method '{method_id}'")
+        for s in matching:
+            if s.method != method_id:
+                s.method, s.params = method_id, {}
+    for item in sets:
+        key, sep, value = item.partition("=")
+        step, dot, param = key.strip().partition(".")
+        if not sep or not dot or not param:
+            raise ParamsError(f"--set {item!r}: expected STEP.PARAM=VALUE")
+        if step not in by_step:
+            raise ParamsError(f"--set {item!r}: no step '{step}' (steps: {', '.join(by_step)})")
+        by_step[step].params[param] = parse_value(value.strip())
+    return config
+
+
+@dataclass
+class StepRecord:
+    step: str
+    stage: str
+    method: str
+    plugin: str
+    seconds: float
+    outputs: list[str]
+    metrics: dict[str, Any] = field(default_factory=dict)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class PlannedStep:
+    config: StepConfig
+    method: Method
+    params: Params
+
+
+class Runner:
+    """Runs the steps of ``config`` up to and including stage ``until`` on ``scene``."""
+
+    def __init__(
+        self,
+        registry: Registry,
+        config: PipelineConfig,
+        until: str | None = None,
+        on_step: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self.registry, self.config = registry, config
+        if until is not None and until not in CHAIN:
+            raise PipelineError(f"--until {until!r} is not a stage (stages: {', '.join(CHAIN)})")
+        self.until = until
+        self.on_step = on_step or (lambda step, method: None)
+        self.plan = self._plan()
+
+    def _selected(self) -> list[StepConfig]:
+        if self.until is None:
+            return list(self.config.steps)
+        last = CHAIN.index(self.until)
+        return [s for s in self.config.steps if s.stage == "source" or CHAIN.index(s.stage) <= last]
+
+    def _plan(self) -> list[PlannedStep]:
+        plan = []
+        for s in self._selected():
+            try:
+                method = self.registry.method(s.method, stage=s.stage)
+            except RibpathError as exc:
+                raise PipelineError(f"step '{s.step}': {exc}") from None
+            plan.append(PlannedStep(s, method, self.registry.make_params(method, s.params, s.step)))
+        return plan
+
+    def run(self, scene: Scene, out: str | FsPath | None = None) -> list[StepRecord]:
+        """Run the plan; save ``scene`` to ``out`` after each step (when given)."""
+        records = []
+        for planned in self.plan:
+            records.append(self._run_step(planned, scene))
+            if out is not None:
+                scene.meta["steps"] = [jsonable(r.__dict__) for r in records]
+                scene.save(out)
+        return records
+
+    def _run_step(self, planned: PlannedStep, scene: Scene) -> StepRecord:
+        s, method = planned.config, planned.method
+        stage = STAGES[s.stage]
+        inputs, used = {}, []
+        for port_name, port in stage.inputs.items():
+            if port.node in scene:
+                inputs[port_name] = scene.get(port.node).data
+                used.append(port.node)
+            elif not port.optional:
+                makers = [st.name for st in STAGES.values() if
+                          any(p.node == port.node for p in st.outputs.values())]  # fmt: skip
+                made_by = f" (made by stage '{makers[0]}')" if makers else ""
+                raise PipelineError(
+                    f"step '{s.step}' needs node '{port.node}'{made_by}, which the scene lacks"
+                )
+        self.on_step(s.step, method.id)
+        outputs, seconds = self.registry.run_method(method, inputs, planned.params, s.step)
+        provenance = Provenance(
+            method=method.id,
+            plugin=method.plugin,
+            version=method.version,
+            params=planned.params.model_dump(mode="json"),
+            seconds=seconds,
+            inputs=used,
+        )
+        made = []
+        extra_meta = outputs.get("meta", {})
+        new_nodes = list(outputs.get("nodes", [])) if stage.name == "source" else []
+        for port_name, port in stage.outputs.items():
+            if port_name in outputs:
+                meta = dict(extra_meta.get(port_name, {}))
+                if port.kind == "transform":  # every transform of the chain: template -> patient
+                    meta = {"from": "template", "to": "patient", **meta}
+                new_nodes.append(Node(port.node, port.kind, outputs[port_name], port.frame, meta))
+        for node in new_nodes:
+            node.provenance = provenance
+            scene.add(node)
+            made.append(node.id)
+        return StepRecord(
+            step=s.step,
+            stage=s.stage,
+            method=method.id,
+            plugin=method.plugin,
+            seconds=round(seconds, 4),
+            outputs=made,
+            metrics=jsonable(dict(outputs.get("metrics", {}))),
+            diagnostics=jsonable(dict(outputs.get("diagnostics", {}))),
+        )
+
+
+def run_summary(scene: Scene) -> dict[str, Any]:
+    """The ``--json`` summary of a run (keys documented in docs/formats.md)."""
+    evaluation = scene.get("evaluation").data if "evaluation" in scene else {}
+    stages = {
+        s["stage"]: {"method": s["method"], "seconds": s["seconds"], "metrics": s["metrics"]}
+        for s in scene.meta.get("steps", [])
+    }
+    return jsonable(
+        {
+            "path_error_mm": evaluation.get("path_error_mm"),
+            "in_window_rate": evaluation.get("in_window_rate"),
+            "stages": stages,
+            "nodes": scene.ids,
+        }
+    )

@@ -1,0 +1,1 @@
+"""Off-screen renders, plots and the self-contained HTML report."""

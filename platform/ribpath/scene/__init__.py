@@ -1,0 +1,13 @@
+"""Scene model: nodes, their kinds and files, transforms, and the scene folder."""
+
+from ribpath.scene.data import Path, Sweep, Waypoint, label_names, labelled_points
+from ribpath.scene.node import FRAMES, KINDS, Node, Provenance
+from ribpath.scene.scene import Scene
+from ribpath.scene.storage import read_sequence_metafile, same_data
+from ribpath.scene.transforms import DisplacementFieldTransform, LinearTransform, Transform
+
+__all__ = [
+    "FRAMES", "KINDS", "DisplacementFieldTransform", "LinearTransform", "Node", "Path",
+    "Provenance", "Scene", "Sweep", "Transform", "Waypoint", "label_names", "labelled_points",
+    "read_sequence_metafile", "same_data",
+]  # fmt: skip

@@ -1,0 +1,533 @@
+"""On-disk formats of the node kinds: one writer, reader and validator per kind.
+
+Every format opens in a common tool: NIfTI (3D Slicer, ITK-SNAP, nibabel), VTK XML PolyData
+(ParaView, Slicer), PLUS sequence metafiles (Slicer's Sequences module, PLUS), ITK transform
+files, and Slicer markups JSON. Coordinates are LPS millimetres throughout.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import zipfile
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+import pyvista as pv
+import SimpleITK as sitk
+import vtk
+
+from ribpath.errors import DataError, SceneError
+from ribpath.scene.data import Path, Sweep, Waypoint, label_names
+from ribpath.scene.transforms import DisplacementFieldTransform, LinearTransform
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+MARKUPS_SCHEMA = (
+    "https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/Markups/"
+    "Resources/Schema/markups-schema-v1.0.3.json#"
+)
+_INTEGER_PIXELS = {
+    sitk.sitkUInt8, sitk.sitkInt8, sitk.sitkUInt16, sitk.sitkInt16,
+    sitk.sitkUInt32, sitk.sitkInt32, sitk.sitkUInt64, sitk.sitkInt64,
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class KindFormat:
+    """How one node kind is checked, written and read."""
+
+    suffix: str
+    validate: Callable[[Any, dict[str, Any]], None]
+    write: Callable[[Any, FsPath], dict[str, FsPath]]  # returns sidecar files by role
+    read: Callable[[FsPath, dict[str, FsPath]], Any]
+
+
+# ---------------------------------------------------------------- validation
+
+
+def _check_rotation(r: np.ndarray, what: str) -> None:
+    if not np.allclose(r.T @ r, np.eye(3), atol=1e-4) or np.linalg.det(r) <= 0:
+        raise DataError(f"{what}: rotation part is not orthonormal (not a rigid pose)")
+
+
+def _validate_image(img: Any, meta: dict[str, Any]) -> None:
+    if not isinstance(img, sitk.Image):
+        raise DataError(f"image data must be a SimpleITK.Image, got {type(img).__name__}")
+    if img.GetDimension() not in (2, 3) or 0 in img.GetSize():
+        raise DataError(f"image must be 2-D or 3-D and non-empty, got size {img.GetSize()}")
+    if img.GetPixelID() not in _INTEGER_PIXELS:
+        if not np.all(np.isfinite(sitk.GetArrayViewFromImage(img))):
+            raise DataError("image holds NaN or infinite voxels")
+
+
+def _validate_labelmap(img: Any, meta: dict[str, Any]) -> None:
+    _validate_image(img, meta)
+    if img.GetPixelID() not in _INTEGER_PIXELS:
+        raise DataError("labelmap must have an integer pixel type")
+    names = meta.get("labels")
+    if not isinstance(names, dict) or not names:
+        raise DataError("labelmap needs meta['labels'] = {value: name}")
+    present = {int(v) for v in np.unique(sitk.GetArrayViewFromImage(img))} - {0}
+    unnamed = present - {int(k) for k in names}
+    if unnamed:
+        raise DataError(f"labelmap values without a name in meta['labels']: {sorted(unnamed)}")
+
+
+def _validate_polydata(poly: Any, meta: dict[str, Any], *, mesh: bool) -> None:
+    if not isinstance(poly, pv.PolyData):
+        raise DataError(f"points/mesh data must be a pyvista.PolyData, got {type(poly).__name__}")
+    if poly.n_points == 0:
+        raise DataError("point set is empty")
+    if not np.all(np.isfinite(poly.points)):
+        raise DataError("point set holds NaN or infinite coordinates")
+    if mesh and poly.n_faces_strict == 0:
+        raise DataError("mesh has no faces")
+    if "label" in poly.point_data:
+        try:
+            names = label_names(poly)
+        except (KeyError, ValueError):
+            raise DataError(
+                "point array 'label' needs field array 'label_names' of 'value:name' strings"
+            ) from None
+        unnamed = {int(v) for v in np.unique(poly.point_data["label"])} - set(names)
+        if unnamed:
+            raise DataError(f"point labels without a name in 'label_names': {sorted(unnamed)}")
+
+
+def _validate_sweep(sweep: Any, meta: dict[str, Any]) -> None:
+    if not isinstance(sweep, Sweep):
+        raise DataError(f"sweep data must be a ribpath Sweep, got {type(sweep).__name__}")
+    f, poses, ts = sweep.frames, sweep.image_to_reference, sweep.timestamps
+    if not isinstance(f, np.ndarray) or f.dtype != np.uint8 or f.ndim != 3:
+        raise DataError("sweep frames must be a uint8 array of shape (N, H, W)")
+    n = f.shape[0]
+    if n == 0 or 0 in f.shape:
+        raise DataError("sweep has no frames")
+    if np.shape(poses) != (n, 4, 4):
+        raise DataError(f"sweep has {n} frames but image_to_reference has shape {np.shape(poses)}")
+    if np.shape(ts) != (n,):
+        raise DataError(f"sweep has {n} frames but {np.size(ts)} timestamps")
+    if not (np.all(np.isfinite(poses)) and np.all(np.isfinite(ts))):
+        raise DataError("sweep poses or timestamps hold NaN or infinite values")
+    if np.any(np.diff(ts) < 0):
+        raise DataError("sweep timestamps are not in increasing order")
+    if not np.allclose(poses[:, 3], [0, 0, 0, 1]):
+        raise DataError("sweep pose matrices must have last row 0 0 0 1")
+    r = poses[:, :3, :3]
+    gram = np.einsum("nji,njk->nik", r, r)
+    bad = np.flatnonzero(
+        ~np.all(np.isclose(gram, np.eye(3), atol=1e-4), axis=(1, 2)) | (np.linalg.det(r) <= 0)
+    )
+    if bad.size:
+        raise DataError(f"sweep frame {bad[0]}: pose rotation is not orthonormal (not rigid)")
+    sx, sy = sweep.spacing
+    if not (sx > 0 and sy > 0 and np.isfinite(sx) and np.isfinite(sy)):
+        raise DataError(f"sweep pixel spacing must be positive, got {sweep.spacing}")
+
+
+def _validate_transform(t: Any, meta: dict[str, Any]) -> None:
+    if not isinstance(t, LinearTransform | DisplacementFieldTransform):
+        raise DataError(
+            "transform data must be a LinearTransform or DisplacementFieldTransform, "
+            f"got {type(t).__name__}"
+        )
+    if meta.get("rigid") and isinstance(t, LinearTransform):
+        _check_rotation(t.matrix[:3, :3], "rigid transform")
+
+
+def _validate_path(path: Any, meta: dict[str, Any]) -> None:
+    if not isinstance(path, Path):
+        raise DataError(f"path data must be a ribpath Path, got {type(path).__name__}")
+    ids = [w.id for w in path.waypoints]
+    if len(set(ids)) != len(ids):
+        raise DataError("path has duplicate waypoint ids")
+    for w in path.waypoints:
+        if np.shape(w.position) != (3,) or not np.all(np.isfinite(w.position)):
+            raise DataError(f"waypoint '{w.id}': position must be 3 finite numbers")
+        if w.direction is not None and (
+            np.shape(w.direction) != (3,) or not np.all(np.isfinite(w.direction))
+        ):
+            raise DataError(f"waypoint '{w.id}': direction must be 3 finite numbers")
+
+
+def _validate_table(table: Any, meta: dict[str, Any]) -> None:
+    if not isinstance(table, dict):
+        raise DataError(f"table data must be a dict, got {type(table).__name__}")
+    try:
+        json.dumps(table, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"table is not plain JSON (numbers must be finite): {exc}") from None
+
+
+def _validate_figure(png: Any, meta: dict[str, Any]) -> None:
+    if not isinstance(png, bytes) or not png.startswith(PNG_SIGNATURE):
+        raise DataError("figure data must be PNG bytes")
+
+
+# ---------------------------------------------------------------- images
+
+
+def _write_image(img: sitk.Image, path: FsPath) -> dict[str, FsPath]:
+    sitk.WriteImage(img, str(path), useCompression=True)
+    return {}
+
+
+def _read_image(path: FsPath, sidecars: dict[str, FsPath]) -> sitk.Image:
+    reader = sitk.ImageFileReader()
+    reader.SetImageIO("NiftiImageIO")
+    reader.SetFileName(str(path))
+    return reader.Execute()
+
+
+# ---------------------------------------------------------------- points and meshes
+
+
+def _write_polydata(poly: pv.PolyData, path: FsPath) -> dict[str, FsPath]:
+    writer = vtk.vtkXMLPolyDataWriter()
+    writer.SetFileName(str(path))
+    writer.SetInputData(poly)
+    writer.SetDataModeToBinary()
+    writer.SetCompressorTypeToZLib()
+    if not writer.Write():
+        raise SceneError(f"{path.name}: VTK could not write the file")
+    return {}
+
+
+def _read_polydata(path: FsPath, sidecars: dict[str, FsPath]) -> pv.PolyData:
+    if path.read_bytes()[:5] != b"<?xml" and b"<VTKFile" not in path.read_bytes()[:200]:
+        raise SceneError(f"{path.name}: not a VTK XML PolyData file")
+    reader = vtk.vtkXMLPolyDataReader()
+    reader.SetFileName(str(path))
+    reader.Update()
+    out = reader.GetOutput()
+    if reader.GetErrorCode() or out is None or out.GetNumberOfPoints() == 0:
+        raise SceneError(f"{path.name}: VTK could not read points from the file")
+    return pv.wrap(out)
+
+
+# ---------------------------------------------------------------- PLUS sequence metafile
+
+
+def _write_sweep(sweep: Sweep, path: FsPath) -> dict[str, FsPath]:
+    n, h, w = sweep.frames.shape
+    sx, sy = sweep.spacing
+    scale = np.diag([sx, sy, 1.0, 1.0])  # PLUS maps pixel indices, so spacing sits in the pose
+    payload = zlib.compress(np.ascontiguousarray(sweep.frames).tobytes(), 1)
+    lines = [
+        "ObjectType = Image",
+        "NDims = 3",
+        "AnatomicalOrientation = LPS",
+        "BinaryData = True",
+        "BinaryDataByteOrderMSB = False",
+        "CompressedData = True",
+        f"CompressedDataSize = {len(payload)}",
+        f"DimSize = {w} {h} {n}",
+        "ElementNumberOfChannels = 1",
+        "ElementSpacing = 1 1 1",
+        "ElementType = MET_UCHAR",
+        "Kinds = domain domain list",
+        "UltrasoundImageOrientation = MF",
+        "UltrasoundImageType = BRIGHTNESS",
+        f"ribpath_PixelSpacing = {sx!r} {sy!r}",
+    ]
+    for key, value in sorted(sweep.meta.items()):
+        if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", key) or "\n" in str(value):
+            raise DataError(f"sweep meta key {key!r} cannot be stored in a metafile header")
+        lines.append(f"{key} = {value}")
+    for i in range(n):
+        m = (sweep.image_to_reference[i] @ scale).ravel()
+        lines.append(f"Seq_Frame{i:04d}_FrameNumber = {i}")
+        lines.append(f"Seq_Frame{i:04d}_ImageToReferenceTransform = " + " ".join(map(repr, m)))
+        lines.append(f"Seq_Frame{i:04d}_ImageToReferenceTransformStatus = OK")
+        lines.append(f"Seq_Frame{i:04d}_Timestamp = {float(sweep.timestamps[i])!r}")
+        lines.append(f"Seq_Frame{i:04d}_ImageStatus = OK")
+    lines.append("ElementDataFile = LOCAL")
+    with open(path, "wb") as fh:
+        fh.write(("\n".join(lines) + "\n").encode("ascii"))
+        fh.write(payload)
+    return {}
+
+
+_STANDARD_KEYS = {
+    "ObjectType", "NDims", "AnatomicalOrientation", "BinaryData", "BinaryDataByteOrderMSB",
+    "CompressedData", "CompressedDataSize", "DimSize", "ElementNumberOfChannels",
+    "ElementSpacing", "ElementType", "Kinds", "UltrasoundImageOrientation",
+    "UltrasoundImageType", "ribpath_PixelSpacing", "ElementDataFile", "Offset",
+    "TransformMatrix", "CenterOfRotation", "ElementByteOrderMSB",
+}  # fmt: skip
+
+
+def read_sequence_metafile(path: FsPath) -> Sweep:
+    """Read a PLUS sequence metafile (``.seq.mha``, local uncompressed or zlib data)."""
+    raw = path.read_bytes()
+    header: dict[str, str] = {}
+    pos = 0
+    while True:
+        end = raw.find(b"\n", pos)
+        if end < 0:
+            raise SceneError(f"{path.name}: metafile header has no 'ElementDataFile = LOCAL'")
+        line = raw[pos:end].decode("latin-1").strip()
+        pos = end + 1
+        key, sep, value = line.partition("=")
+        if not sep:
+            raise SceneError(f"{path.name}: malformed metafile header line {line[:60]!r}")
+        header[key.strip()] = value.strip()
+        if key.strip() == "ElementDataFile":
+            if value.strip() != "LOCAL":
+                raise SceneError(f"{path.name}: only ElementDataFile = LOCAL is supported")
+            break
+    try:
+        w, h, n = (int(v) for v in header["DimSize"].split())
+        if header.get("ElementType") != "MET_UCHAR" or header.get("NDims") != "3":
+            raise SceneError(f"{path.name}: sweep must be a 3-D MET_UCHAR image")
+        data = raw[pos:]
+        if header.get("CompressedData", "False") == "True":
+            data = zlib.decompress(data)
+        if len(data) != w * h * n:
+            raise SceneError(
+                f"{path.name}: pixel data holds {len(data)} bytes, expected {w * h * n}"
+            )
+        frames = np.frombuffer(data, dtype=np.uint8).reshape(n, h, w).copy()
+        poses = np.empty((n, 4, 4))
+        stamps = np.empty(n)
+        for i in range(n):
+            poses[i] = np.array(
+                header[f"Seq_Frame{i:04d}_ImageToReferenceTransform"].split(), float
+            ).reshape(4, 4)
+            stamps[i] = float(header.get(f"Seq_Frame{i:04d}_Timestamp", i))
+    except KeyError as exc:
+        raise SceneError(f"{path.name}: metafile header lacks {exc.args[0]}") from None
+    except (ValueError, zlib.error) as exc:
+        raise SceneError(f"{path.name}: malformed metafile: {exc}") from None
+    if "ribpath_PixelSpacing" in header:
+        sx, sy = (float(v) for v in header["ribpath_PixelSpacing"].split())
+    else:
+        sx, sy = (float(np.linalg.norm(poses[0, :3, c])) for c in (0, 1)) if n else (1.0, 1.0)
+    poses[:, :3, 0] /= sx
+    poses[:, :3, 1] /= sy
+    if np.allclose(poses[:, :3, 2], 0):  # PLUS often stores a zero third column
+        poses[:, :3, 2] = np.cross(poses[:, :3, 0], poses[:, :3, 1])
+    meta = {
+        k: v for k, v in header.items() if k not in _STANDARD_KEYS and not k.startswith("Seq_Frame")
+    }
+    return Sweep(frames=frames, image_to_reference=poses, timestamps=stamps, spacing=(sx, sy),
+                 meta=meta)  # fmt: skip
+
+
+def _read_sweep(path: FsPath, sidecars: dict[str, FsPath]) -> Sweep:
+    return read_sequence_metafile(path)
+
+
+# ---------------------------------------------------------------- transforms
+
+
+def write_npz(arrays: dict[str, np.ndarray], path: FsPath) -> None:
+    """``numpy.savez`` with fixed zip timestamps, so the same arrays give the same bytes."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(arrays):
+            buf = io.BytesIO()
+            np.save(buf, np.asarray(arrays[name]), allow_pickle=False)
+            zf.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0)),
+                        buf.getvalue())  # fmt: skip
+
+
+def _write_transform(
+    t: LinearTransform | DisplacementFieldTransform, path: FsPath
+) -> dict[str, FsPath]:
+    if isinstance(t, LinearTransform):
+        sitk.WriteTransform(t.to_sitk(), str(path))
+        return {}
+    sitk.WriteImage(t.field, str(path), useCompression=True)
+    native = path.with_name(path.name + ".native.npz")
+    write_npz(t.native, native)
+    return {"native": native}
+
+
+def _read_transform(
+    path: FsPath, sidecars: dict[str, FsPath]
+) -> LinearTransform | DisplacementFieldTransform:
+    if path.name.endswith(".tfm"):
+        return LinearTransform.from_sitk(sitk.ReadTransform(str(path)))
+    field = _read_image(path, {})
+    native: dict[str, np.ndarray] = {}
+    if "native" in sidecars:
+        with np.load(sidecars["native"], allow_pickle=False) as npz:
+            native = {k: npz[k] for k in npz.files}
+    return DisplacementFieldTransform(field, native)
+
+
+# ---------------------------------------------------------------- paths (Slicer markups)
+
+
+def _write_path(path_data: Path, path: FsPath) -> dict[str, FsPath]:
+    points = []
+    for w in path_data.waypoints:
+        extra = {"side": w.side, "space": w.space, "safe": w.safe, "attrs": w.attrs}
+        orientation = np.eye(3)
+        if w.direction is not None:
+            extra["direction"] = [float(v) for v in w.direction]
+        points.append(
+            {
+                "id": w.id,
+                "label": w.id,
+                "description": json.dumps(extra, sort_keys=True, allow_nan=False),
+                "position": [float(v) for v in w.position],
+                "orientation": orientation.ravel().tolist(),
+                "selected": True,
+                "locked": True,
+                "visibility": True,
+                "positionStatus": "defined",
+            }
+        )
+    doc = {
+        "@schema": MARKUPS_SCHEMA,
+        "markups": [
+            {
+                "type": "Curve",
+                "coordinateSystem": "LPS",
+                "coordinateUnits": "mm",
+                "controlPoints": points,
+            }
+        ],
+    }
+    path.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    return {}
+
+
+def _read_path(path: FsPath, sidecars: dict[str, FsPath]) -> Path:
+    doc = json.loads(path.read_text())
+    try:
+        markup = doc["markups"][0]
+        if markup.get("coordinateSystem", "LPS") != "LPS":
+            raise SceneError(f"{path.name}: only LPS markups are supported")
+        waypoints = []
+        for cp in markup["controlPoints"]:
+            extra = json.loads(cp.get("description") or "{}")
+            direction = extra.get("direction")
+            waypoints.append(
+                Waypoint(
+                    id=str(cp.get("label") or cp["id"]),
+                    position=np.array(cp["position"], float),
+                    side=extra.get("side", ""),
+                    space=extra.get("space", ""),
+                    direction=None if direction is None else np.array(direction, float),
+                    safe=extra.get("safe"),
+                    attrs=extra.get("attrs", {}),
+                )
+            )
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise SceneError(f"{path.name}: not a Slicer markups file ({exc})") from None
+    return Path(waypoints)
+
+
+# ---------------------------------------------------------------- tables and figures
+
+
+def _write_table(table: dict, path: FsPath) -> dict[str, FsPath]:
+    path.write_text(json.dumps(table, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    return {}
+
+
+def _read_table(path: FsPath, sidecars: dict[str, FsPath]) -> dict:
+    table = json.loads(path.read_text())
+    if not isinstance(table, dict):
+        raise SceneError(f"{path.name}: a table file must hold a JSON object")
+    return table
+
+
+def _write_figure(png: bytes, path: FsPath) -> dict[str, FsPath]:
+    path.write_bytes(png)
+    return {}
+
+
+def _read_figure(path: FsPath, sidecars: dict[str, FsPath]) -> bytes:
+    png = path.read_bytes()
+    if not png.startswith(PNG_SIGNATURE):
+        raise SceneError(f"{path.name}: not a PNG file")
+    return png
+
+
+FORMATS: dict[str, KindFormat] = {
+    "image": KindFormat(".nii.gz", _validate_image, _write_image, _read_image),
+    "labelmap": KindFormat(".nii.gz", _validate_labelmap, _write_image, _read_image),
+    "points": KindFormat(
+        ".vtp", lambda d, m: _validate_polydata(d, m, mesh=False), _write_polydata, _read_polydata
+    ),
+    "mesh": KindFormat(
+        ".vtp", lambda d, m: _validate_polydata(d, m, mesh=True), _write_polydata, _read_polydata
+    ),
+    "sweep": KindFormat(".seq.mha", _validate_sweep, _write_sweep, _read_sweep),
+    "transform": KindFormat("", _validate_transform, _write_transform, _read_transform),
+    "path": KindFormat(".mrk.json", _validate_path, _write_path, _read_path),
+    "table": KindFormat(".json", _validate_table, _write_table, _read_table),
+    "figure": KindFormat(".png", _validate_figure, _write_figure, _read_figure),
+}
+
+
+def file_name(node_id: str, kind: str, data: Any) -> str:
+    """The storage file name of a node (transforms pick the suffix from their type)."""
+    if kind == "transform":
+        return node_id + (".tfm" if isinstance(data, LinearTransform) else ".nii.gz")
+    return node_id + FORMATS[kind].suffix
+
+
+def validate(kind: str, data: Any, meta: dict[str, Any]) -> None:
+    """Raise ``DataError`` unless ``data`` is valid for ``kind``."""
+    if kind not in FORMATS:
+        raise DataError(f"unknown node kind '{kind}' (known: {', '.join(FORMATS)})")
+    FORMATS[kind].validate(data, meta)
+
+
+def same_data(kind: str, a: Any, b: Any, atol: float = 1e-6) -> bool:
+    """Whether two in-memory values of ``kind`` hold the same data (points to ``atol`` mm)."""
+    if kind in ("image", "labelmap"):
+        return (
+            a.GetSize() == b.GetSize()
+            and a.GetPixelID() == b.GetPixelID()
+            and np.allclose(a.GetOrigin(), b.GetOrigin(), atol=1e-6)
+            and np.allclose(a.GetSpacing(), b.GetSpacing(), atol=1e-9)
+            and np.allclose(a.GetDirection(), b.GetDirection(), atol=1e-9)
+            and np.array_equal(sitk.GetArrayViewFromImage(a), sitk.GetArrayViewFromImage(b))
+        )
+    if kind in ("points", "mesh"):
+        if a.n_points != b.n_points or not np.allclose(a.points, b.points, atol=atol, rtol=0):
+            return False
+        if kind == "mesh" and not np.array_equal(a.faces, b.faces):
+            return False
+        return set(a.point_data) == set(b.point_data) and all(
+            np.array_equal(a.point_data[k], b.point_data[k]) for k in a.point_data
+        )
+    if kind == "sweep":
+        return (
+            np.array_equal(a.frames, b.frames)
+            and np.allclose(a.image_to_reference, b.image_to_reference, atol=1e-9)
+            and np.allclose(a.timestamps, b.timestamps, atol=1e-9)
+            and np.allclose(a.spacing, b.spacing)
+            and a.meta == b.meta
+        )
+    if kind == "transform":
+        if type(a) is not type(b):
+            return False
+        if isinstance(a, LinearTransform):
+            return bool(np.allclose(a.matrix, b.matrix, atol=1e-9))
+        fa, fb = sitk.GetArrayViewFromImage(a.field), sitk.GetArrayViewFromImage(b.field)
+        return (
+            np.array_equal(fa, fb)
+            and a.native.keys() == b.native.keys()
+            and all(np.array_equal(a.native[k], b.native[k]) for k in a.native)
+        )
+    if kind == "path":
+        return len(a.waypoints) == len(b.waypoints) and all(
+            x.id == y.id
+            and np.allclose(x.position, y.position, atol=atol, rtol=0)
+            and (x.side, x.space, x.safe, x.attrs) == (y.side, y.space, y.safe, y.attrs)
+            and (x.direction is None) == (y.direction is None)
+            and (x.direction is None or np.allclose(x.direction, y.direction))
+            for x, y in zip(a.waypoints, b.waypoints, strict=True)
+        )
+    return a == b

@@ -1,0 +1,140 @@
+"""Spatial transforms between frames: a small protocol and the two kinds the scene can store.
+
+Both act on world points in millimetres, LPS (ITK's convention), as ``apply(points[N,3])``.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import SimpleITK as sitk
+from scipy import ndimage
+
+from ribpath.errors import DataError
+
+
+@runtime_checkable
+class Transform(Protocol):
+    """Maps points of one frame into another."""
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Return the mapped copy of ``points`` (N x 3, mm)."""
+        ...
+
+
+def _as_points(points: np.ndarray) -> np.ndarray:
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise DataError(f"points must be an N x 3 array, got shape {pts.shape}")
+    return pts
+
+
+class LinearTransform:
+    """A 4 x 4 homogeneous (rigid or affine) transform."""
+
+    def __init__(self, matrix: np.ndarray) -> None:
+        m = np.asarray(matrix, dtype=float)
+        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+            raise DataError(f"transform matrix must be a finite 4 x 4 array, got shape {m.shape}")
+        if not np.allclose(m[3], [0, 0, 0, 1]):
+            raise DataError("transform matrix: last row must be 0 0 0 1")
+        if abs(np.linalg.det(m[:3, :3])) < 1e-12:
+            raise DataError("transform matrix is singular")
+        self.matrix = m
+
+    @classmethod
+    def identity(cls) -> LinearTransform:
+        return cls(np.eye(4))
+
+    @property
+    def is_rigid(self) -> bool:
+        r = self.matrix[:3, :3]
+        return bool(np.allclose(r.T @ r, np.eye(3), atol=1e-6) and np.linalg.det(r) > 0)
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        pts = _as_points(points)
+        return pts @ self.matrix[:3, :3].T + self.matrix[:3, 3]
+
+    def inverse(self) -> LinearTransform:
+        return LinearTransform(np.linalg.inv(self.matrix))
+
+    def compose(self, first: LinearTransform) -> LinearTransform:
+        """The transform that applies ``first``, then ``self``."""
+        return LinearTransform(self.matrix @ first.matrix)
+
+    def to_sitk(self) -> sitk.AffineTransform:
+        t = sitk.AffineTransform(3)
+        t.SetMatrix(self.matrix[:3, :3].ravel().tolist())
+        t.SetTranslation(self.matrix[:3, 3].tolist())
+        return t
+
+    @classmethod
+    def from_sitk(cls, t: sitk.Transform) -> LinearTransform:
+        """Any ITK matrix-offset transform (Euler, Versor, Affine, ...) as a 4 x 4 matrix."""
+        tx = t.Downcast() if hasattr(t, "Downcast") else t
+        if not hasattr(tx, "GetMatrix"):
+            raise DataError(f"ITK transform {t.GetName()} is not linear")
+        m = np.eye(4)
+        m[:3, :3] = np.array(tx.GetMatrix()).reshape(3, 3)
+        center = np.array(tx.GetCenter()) if hasattr(tx, "GetCenter") else np.zeros(3)
+        m[:3, 3] = np.array(tx.GetTranslation()) + center - m[:3, :3] @ center
+        return cls(m)
+
+
+class DisplacementFieldTransform:
+    """A dense displacement field on a regular grid, plus the method's native parameters.
+
+    ``field`` is a SimpleITK vector image (3 components, mm, LPS). Points are moved by the
+    trilinearly interpolated displacement; outside the grid the nearest edge value is used.
+    ``native`` keeps whatever the producing method needs to reproduce itself exactly.
+    """
+
+    def __init__(self, field: sitk.Image, native: dict[str, np.ndarray] | None = None) -> None:
+        if field.GetDimension() != 3 or field.GetNumberOfComponentsPerPixel() != 3:
+            raise DataError("displacement field must be a 3-D image with 3 components per voxel")
+        self.field = sitk.Cast(field, sitk.sitkVectorFloat64)
+        arr = sitk.GetArrayViewFromImage(self.field)
+        if not np.all(np.isfinite(arr)):
+            raise DataError("displacement field holds NaN or infinite values")
+        self.native = dict(native or {})
+
+    @classmethod
+    def from_function(
+        cls,
+        fn: object,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        spacing: float,
+        native: dict[str, np.ndarray] | None = None,
+    ) -> DisplacementFieldTransform:
+        """Sample ``fn(points) -> moved points`` on a grid spanning ``lower``..``upper`` (mm)."""
+        lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+        size = np.maximum(np.ceil((upper - lower) / spacing).astype(int) + 1, 2)
+        zz, yy, xx = np.meshgrid(*(np.arange(s) for s in size[::-1]), indexing="ij")
+        grid = np.stack([xx, yy, zz], axis=-1).reshape(-1, 3) * spacing + lower
+        disp = np.asarray(fn(grid), float) - grid  # type: ignore[operator]
+        img = sitk.GetImageFromArray(disp.reshape(*size[::-1], 3), isVector=True)
+        img.SetOrigin(lower.tolist())
+        img.SetSpacing([float(spacing)] * 3)
+        return cls(img, native)
+
+    def displacement(self, points: np.ndarray) -> np.ndarray:
+        pts = _as_points(points)
+        origin = np.array(self.field.GetOrigin())
+        spacing = np.array(self.field.GetSpacing())
+        direction = np.array(self.field.GetDirection()).reshape(3, 3)
+        index = ((pts - origin) @ direction) / spacing  # continuous (x, y, z) index
+        arr = sitk.GetArrayViewFromImage(self.field)  # (z, y, x, 3)
+        coords = index[:, ::-1].T
+        return np.stack(
+            [
+                ndimage.map_coordinates(arr[..., c], coords, order=1, mode="nearest")
+                for c in range(3)
+            ],
+            axis=1,
+        )
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        pts = _as_points(points)
+        return pts + self.displacement(pts)

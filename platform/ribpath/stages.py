@@ -1,0 +1,262 @@
+"""The stages of the chain: what each reads and writes, its params base, and the Method type.
+
+A stage names its inputs and outputs as *ports*; each port is bound to a well-known scene node id
+(DESIGN.md), so independently written methods fit together. A method only sees plain data
+(``inputs[port]``) and returns plain data (``outputs[port]``); the host moves it in and out of
+the scene, validates it and records provenance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, TypedDict
+
+import pyvista as pv
+import SimpleITK as sitk
+from pydantic import BaseModel, ConfigDict, Field
+
+from ribpath.scene import LinearTransform, Node, Path, Sweep, Transform
+
+
+class Params(BaseModel):
+    """Base of every method's parameters: unknown names are errors, values are checked."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    seed: int = Field(0, ge=0, description="seed for every random choice the method makes")
+
+
+@dataclass(frozen=True)
+class Port:
+    """One input or output of a stage, bound to a scene node id."""
+
+    node: str
+    kind: str
+    frame: str = "none"
+    optional: bool = False
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A step of the chain; ``inputs``/``outputs`` map port names to nodes."""
+
+    name: str
+    summary: str
+    inputs: dict[str, Port]
+    outputs: dict[str, Port]
+    protocol: type
+
+
+@dataclass(frozen=True)
+class Method:
+    """One implementation of a stage, contributed by a plugin through ``ribpath_methods``.
+
+    ``run(inputs, params)`` gets the stage's input ports as plain data and returns a dict of
+    output ports; it may add ``"metrics"`` (dict of numbers, e.g. against ground truth),
+    ``"diagnostics"`` (iterations, residuals), both recorded with the step, and ``"meta"``
+    (``{port: dict}``, merged into the output node's meta, e.g. a labelmap's label names).
+    """
+
+    id: str
+    stage: str
+    params: type[Params]
+    run: Callable[[Mapping[str, Any], Any], dict[str, Any]]
+    summary: str = ""
+    plugin: str = field(default="", compare=False)
+    version: str = field(default="", compare=False)
+
+
+# ------------------------------------------------------------------ typed views of the ports
+# Method authors can annotate with these; the host checks kinds at run time.
+
+
+class Extras(TypedDict, total=False):
+    metrics: dict[str, float]
+    diagnostics: dict[str, Any]
+    meta: dict[str, dict[str, Any]]
+
+
+class SourceOutputs(Extras):
+    nodes: list[Node]
+
+
+class CtInputs(TypedDict, total=False):
+    ct: sitk.Image
+    gt_labels: sitk.Image
+    gt_cartilage_surface: pv.PolyData
+
+
+class CtOutputs(Extras, total=False):
+    cartilage_points: pv.PolyData
+    bone_mesh: pv.PolyData
+    ct_labels: sitk.Image
+
+
+class PlanningInputs(TypedDict):
+    cartilage_points: pv.PolyData
+
+
+class PlanningOutputs(Extras):
+    waypoints: Path
+
+
+class SegmentationInputs(TypedDict, total=False):
+    sweep: Sweep
+    gt_masks: Sweep
+    gt_classes: dict
+
+
+class SegmentationOutputs(Extras):
+    masks: Sweep
+    classes: dict
+
+
+class CompoundingInputs(TypedDict):
+    sweep: Sweep
+    masks: Sweep
+    classes: dict
+
+
+class CompoundingOutputs(Extras):
+    volume: sitk.Image
+    points: pv.PolyData
+
+
+class PairInputs(TypedDict, total=False):
+    moving: pv.PolyData
+    fixed: pv.PolyData
+    initial: LinearTransform
+
+
+class AlignmentOutputs(Extras):
+    transform: LinearTransform
+
+
+class RegistrationOutputs(Extras):
+    transform: Transform
+    moved: pv.PolyData
+
+
+class TransferInputs(TypedDict, total=False):
+    waypoints: Path
+    moving: pv.PolyData
+    transform: Transform
+    fixed: pv.PolyData
+
+
+class TransferOutputs(Extras):
+    waypoints: Path
+
+
+class EvaluationInputs(TypedDict, total=False):
+    waypoints: Path
+    gt_waypoints: Path
+    moved: pv.PolyData
+    gt_surface: pv.PolyData
+
+
+class EvaluationOutputs(Extras):
+    table: dict
+
+
+class SourceMethod(Protocol):
+    def __call__(self, inputs: Mapping[str, Any], params: Any) -> SourceOutputs: ...
+
+
+class CtExtractionMethod(Protocol):
+    def __call__(self, inputs: CtInputs, params: Any) -> CtOutputs: ...
+
+
+class PathPlanningMethod(Protocol):
+    def __call__(self, inputs: PlanningInputs, params: Any) -> PlanningOutputs: ...
+
+
+class SegmentationMethod(Protocol):
+    def __call__(self, inputs: SegmentationInputs, params: Any) -> SegmentationOutputs: ...
+
+
+class CompoundingMethod(Protocol):
+    def __call__(self, inputs: CompoundingInputs, params: Any) -> CompoundingOutputs: ...
+
+
+class AlignmentMethod(Protocol):
+    def __call__(self, inputs: PairInputs, params: Any) -> AlignmentOutputs: ...
+
+
+class RegistrationMethod(Protocol):
+    def __call__(self, inputs: PairInputs, params: Any) -> RegistrationOutputs: ...
+
+
+class TransferMethod(Protocol):
+    def __call__(self, inputs: TransferInputs, params: Any) -> TransferOutputs: ...
+
+
+class EvaluationMethod(Protocol):
+    def __call__(self, inputs: EvaluationInputs, params: Any) -> EvaluationOutputs: ...
+
+
+def _s(name: str, summary: str, protocol: type, inputs: dict, outputs: dict) -> Stage:
+    return Stage(name, summary, inputs, outputs, protocol)
+
+
+STAGES: dict[str, Stage] = {
+    s.name: s
+    for s in [
+        _s("source", "make a scene from nothing but a seed (e.g. the phantom)", SourceMethod,
+           {}, {}),
+        _s("ct_extraction", "CT in HU -> labelled cartilage points, bone mesh, labels",
+           CtExtractionMethod,
+           {"ct": Port("ct", "image", "template"),
+            "gt_labels": Port("template_gt_labels", "labelmap", "template", optional=True),
+            "gt_cartilage_surface": Port("template_gt_cartilage_surface", "points", "template",
+                                         optional=True)},
+           {"cartilage_points": Port("cartilage_points", "points", "template"),
+            "bone_mesh": Port("bone_mesh", "mesh", "template", optional=True),
+            "ct_labels": Port("ct_labels", "labelmap", "template", optional=True)}),
+        _s("path_planning", "labelled cartilage points -> intercostal waypoints",
+           PathPlanningMethod,
+           {"cartilage_points": Port("cartilage_points", "points", "template")},
+           {"waypoints": Port("template_waypoints", "path", "template")}),
+        _s("us_segmentation", "B-mode sweep -> per-frame masks and classes", SegmentationMethod,
+           {"sweep": Port("sweep", "sweep", "patient"),
+            "gt_masks": Port("gt_sweep_masks", "sweep", "patient", optional=True),
+            "gt_classes": Port("gt_sweep_classes", "table", optional=True)},
+           {"masks": Port("us_masks", "sweep", "patient"),
+            "classes": Port("us_classes", "table")}),
+        _s("compounding", "tracked frames + masks -> volume and cartilage points P_us",
+           CompoundingMethod,
+           {"sweep": Port("sweep", "sweep", "patient"),
+            "masks": Port("us_masks", "sweep", "patient"),
+            "classes": Port("us_classes", "table")},
+           {"volume": Port("us_volume", "image", "patient", optional=True),
+            "points": Port("us_points", "points", "patient")}),
+        _s("alignment", "coarse rigid template -> patient alignment", AlignmentMethod,
+           {"moving": Port("cartilage_points", "points", "template"),
+            "fixed": Port("us_points", "points", "patient")},
+           {"transform": Port("alignment", "transform", "none")}),
+        _s("registration", "template -> patient registration of the cartilage clouds",
+           RegistrationMethod,
+           {"moving": Port("cartilage_points", "points", "template"),
+            "fixed": Port("us_points", "points", "patient"),
+            "initial": Port("alignment", "transform", "none", optional=True)},
+           {"transform": Port("transform", "transform", "none"),
+            "moved": Port("registered_points", "points", "patient")}),
+        _s("path_transfer", "template waypoints -> patient waypoints through a transform",
+           TransferMethod,
+           {"waypoints": Port("template_waypoints", "path", "template"),
+            "moving": Port("cartilage_points", "points", "template"),
+            "transform": Port("transform", "transform", "none"),
+            "fixed": Port("us_points", "points", "patient", optional=True)},
+           {"waypoints": Port("patient_waypoints", "path", "patient")}),
+        _s("evaluation", "score the chain against ground truth when the scene has it",
+           EvaluationMethod,
+           {"waypoints": Port("patient_waypoints", "path", "patient"),
+            "gt_waypoints": Port("gt_waypoints", "path", "patient", optional=True),
+            "moved": Port("registered_points", "points", "patient", optional=True),
+            "gt_surface": Port("gt_cartilage_surface", "points", "patient", optional=True)},
+           {"table": Port("evaluation", "table")}),
+    ]
+}  # fmt: skip
+
+CHAIN = [s for s in STAGES if s != "source"]
+"""Stage names in chain order (``--until`` counts along this)."""

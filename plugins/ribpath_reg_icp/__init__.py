@@ -1,0 +1,97 @@
+"""Rigid ICP (open3d), the paper's classic baseline: ``registration.icp``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Literal
+
+import numpy as np
+import open3d as o3d
+import pyvista as pv
+from pydantic import Field
+
+from ribpath import Method, Params, hookimpl
+from ribpath.scene import LinearTransform
+
+reg = o3d.pipelines.registration
+
+
+class IcpParams(Params):
+    estimation: Literal["point_to_point", "point_to_plane"] = Field(
+        "point_to_point", description="error metric; point_to_plane estimates fixed-cloud normals"
+    )
+    max_correspondence_mm: float = Field(
+        15.0, gt=0, le=500, description="pairs farther apart than this are ignored (mm)"
+    )
+    max_iterations: int = Field(100, ge=1, le=10_000, description="ICP iterations at most")
+    relative_rmse: float = Field(1e-7, gt=0, description="stop when the RMSE changes less")
+    robust_kernel: Literal["none", "tukey", "huber", "cauchy"] = Field(
+        "none", description="M-estimator down-weighting far pairs"
+    )
+    kernel_scale_mm: float = Field(5.0, gt=0, description="robust kernel scale (mm)")
+    normal_radius_mm: float = Field(
+        6.0, gt=0, description="neighbourhood for normals in point_to_plane (mm)"
+    )
+
+
+def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
+
+
+def _kernel(p: IcpParams) -> Any:
+    kinds = {"tukey": reg.TukeyLoss, "huber": reg.HuberLoss, "cauchy": reg.CauchyLoss}
+    return kinds[p.robust_kernel](p.kernel_scale_mm) if p.robust_kernel != "none" else None
+
+
+def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
+    """Register ``moving`` onto ``fixed`` rigidly, starting from ``initial`` when given."""
+    moving, fixed = inputs["moving"], inputs["fixed"]
+    if moving.n_points < 3 or fixed.n_points < 3:
+        raise ValueError(
+            f"ICP needs at least 3 points per cloud (moving {moving.n_points}, "
+            f"fixed {fixed.n_points})"
+        )
+    initial = inputs.get("initial") or LinearTransform.identity()
+    source, target = _cloud(moving.points), _cloud(fixed.points)
+    kernel = _kernel(p)
+    if p.estimation == "point_to_plane":
+        target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(p.normal_radius_mm, 30))
+        estimation = reg.TransformationEstimationPointToPlane(*([kernel] if kernel else []))
+    else:
+        estimation = reg.TransformationEstimationPointToPoint()
+        if kernel is not None:
+            raise ValueError("robust_kernel needs estimation = point_to_plane in open3d")
+    result = reg.registration_icp(
+        source, target, p.max_correspondence_mm, initial.matrix, estimation,
+        reg.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=p.relative_rmse,
+                                   max_iteration=p.max_iterations),
+    )  # fmt: skip
+    transform = LinearTransform(np.asarray(result.transformation))
+    moved = pv.PolyData(transform.apply(moving.points))
+    for name in moving.point_data:
+        moved.point_data[name] = moving.point_data[name]
+    for name in moving.field_data:
+        moved.field_data[name] = moving.field_data[name]
+    return {
+        "transform": transform,
+        "moved": moved,
+        "diagnostics": {
+            "iterations": None,  # open3d does not report how many it ran
+            "fitness": float(result.fitness),
+            "inlier_rmse_mm": float(result.inlier_rmse),
+            "correspondences": len(result.correspondence_set),
+        },
+    }
+
+
+@hookimpl
+def ribpath_methods() -> list[Method]:
+    return [
+        Method(
+            id="registration.icp",
+            stage="registration",
+            params=IcpParams,
+            run=run_icp,
+            summary="rigid ICP (open3d), point-to-point or point-to-plane with robust kernels",
+        )
+    ]
