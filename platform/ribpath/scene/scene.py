@@ -269,13 +269,10 @@ class Scene:
         try:
             data = storage.FORMATS[entry.kind].read(main, paths)
             storage.validate(entry.kind, data, entry.meta)
-        except SceneError:
-            raise
         except Exception as exc:  # readers raise many types; one line naming the file
-            msg = str(exc).strip().splitlines()
-            raise SceneError(
-                f"{main}: cannot read as {entry.kind}: {msg[-1] if msg else type(exc).__name__}"
-            ) from None
+            lines = str(exc).strip().splitlines()
+            msg = (lines[-1] if lines else type(exc).__name__).removeprefix(f"{main.name}: ")
+            raise SceneError(f"{main}: cannot read as {entry.kind}: {msg}") from None
         node = Node(
             id=entry.id,
             kind=entry.kind,

@@ -7,9 +7,11 @@ files, and Slicer markups JSON. Coordinates are LPS millimetres throughout.
 
 from __future__ import annotations
 
+import gzip
 import io
 import json
 import re
+import struct
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -85,7 +87,7 @@ def _validate_polydata(poly: Any, meta: dict[str, Any], *, mesh: bool) -> None:
         raise DataError("point set is empty")
     if not np.all(np.isfinite(poly.points)):
         raise DataError("point set holds NaN or infinite coordinates")
-    if mesh and poly.n_faces_strict == 0:
+    if mesh and poly.n_faces == 0:
         raise DataError("mesh has no faces")
     if "label" in poly.point_data:
         try:
@@ -177,7 +179,33 @@ def _write_image(img: sitk.Image, path: FsPath) -> dict[str, FsPath]:
     return {}
 
 
+def check_nifti_complete(path: FsPath) -> None:
+    """Refuse a truncated NIfTI: ITK reads a short file silently, filling the rest with zeros."""
+    opener = gzip.open if path.name.endswith(".gz") else open
+    try:
+        with opener(path, "rb") as fh:
+            header = fh.read(348)
+            if len(header) < 348:
+                raise SceneError(f"{path.name}: truncated NIfTI header")
+            order = "<" if struct.unpack("<i", header[:4])[0] == 348 else ">"
+            if struct.unpack(order + "i", header[:4])[0] != 348:
+                raise SceneError(f"{path.name}: not a NIfTI-1 file")
+            dims = struct.unpack(order + "8h", header[40:56])
+            bitpix = struct.unpack(order + "h", header[72:74])[0]
+            vox_offset = struct.unpack(order + "f", header[108:112])[0]
+            count = int(np.prod([max(d, 1) for d in dims[1 : dims[0] + 1]], dtype=np.int64))
+            need = int(vox_offset) + count * bitpix // 8 - 348
+            got = 0
+            while got < need and (chunk := fh.read(min(1 << 22, need - got))):
+                got += len(chunk)
+    except (OSError, EOFError, zlib.error, struct.error) as exc:
+        raise SceneError(f"{path.name}: corrupt or truncated NIfTI ({exc})") from None
+    if got < need:
+        raise SceneError(f"{path.name}: truncated NIfTI ({got + 348} of {need + 348} bytes)")
+
+
 def _read_image(path: FsPath, sidecars: dict[str, FsPath]) -> sitk.Image:
+    check_nifti_complete(path)
     reader = sitk.ImageFileReader()
     reader.SetImageIO("NiftiImageIO")
     reader.SetFileName(str(path))
@@ -233,7 +261,7 @@ def _write_sweep(sweep: Sweep, path: FsPath) -> dict[str, FsPath]:
         "Kinds = domain domain list",
         "UltrasoundImageOrientation = MF",
         "UltrasoundImageType = BRIGHTNESS",
-        f"ribpath_PixelSpacing = {sx!r} {sy!r}",
+        f"ribpath_PixelSpacing = {float(sx)!r} {float(sy)!r}",
     ]
     for key, value in sorted(sweep.meta.items()):
         if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", key) or "\n" in str(value):
@@ -242,7 +270,7 @@ def _write_sweep(sweep: Sweep, path: FsPath) -> dict[str, FsPath]:
     for i in range(n):
         m = (sweep.image_to_reference[i] @ scale).ravel()
         lines.append(f"Seq_Frame{i:04d}_FrameNumber = {i}")
-        lines.append(f"Seq_Frame{i:04d}_ImageToReferenceTransform = " + " ".join(map(repr, m)))
+        lines.append(f"Seq_Frame{i:04d}_ImageToReferenceTransform = " + " ".join(repr(float(v)) for v in m))
         lines.append(f"Seq_Frame{i:04d}_ImageToReferenceTransformStatus = OK")
         lines.append(f"Seq_Frame{i:04d}_Timestamp = {float(sweep.timestamps[i])!r}")
         lines.append(f"Seq_Frame{i:04d}_ImageStatus = OK")
@@ -420,7 +448,7 @@ def _read_path(path: FsPath, sidecars: dict[str, FsPath]) -> Path:
                     attrs=extra.get("attrs", {}),
                 )
             )
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
         raise SceneError(f"{path.name}: not a Slicer markups file ({exc})") from None
     return Path(waypoints)
 

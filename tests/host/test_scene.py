@@ -1,0 +1,108 @@
+"""Scene model: every kind round-trips, opens with independent readers, saves atomically."""
+
+from __future__ import annotations
+
+import json
+
+import nibabel
+import numpy as np
+import pytest
+import SimpleITK as sitk
+import vtk
+
+from ribpath.scene import DisplacementFieldTransform, LinearTransform, Scene, same_data
+from ribpath.scene.node import KINDS
+
+
+def test_every_kind_round_trips(scene, tmp_path):
+    assert {n.kind for n in scene} == set(KINDS)
+    scene.save(tmp_path / "s")
+    loaded = Scene.load(tmp_path / "s")
+    assert loaded.ids == scene.ids
+    for node in scene:
+        other = loaded.get(node.id)
+        assert (other.kind, other.frame, other.meta) == (node.kind, node.frame, node.meta)
+        assert same_data(node.kind, node.data, other.data), node.id
+
+
+def test_images_are_bit_identical_and_points_exact(scene, tmp_path):
+    scene.save(tmp_path / "s")
+    loaded = Scene.load(tmp_path / "s")
+    a = sitk.GetArrayFromImage(scene.get("ct").data)
+    b = sitk.GetArrayFromImage(loaded.get("ct").data)
+    assert a.dtype == b.dtype and np.array_equal(a, b)
+    pa, pb = scene.get("cartilage_points").data.points, loaded.get("cartilage_points").data.points
+    assert np.abs(pa - pb).max() <= 1e-6
+
+
+def test_files_open_with_independent_readers(scene, tmp_path):
+    root = scene.save(tmp_path / "s")
+    nii = nibabel.load(root / "ct.nii.gz")
+    assert nii.shape == (16, 14, 12)
+    assert np.array_equal(np.asarray(nii.dataobj).transpose(2, 1, 0),
+                          sitk.GetArrayFromImage(scene.get("ct").data))  # fmt: skip
+    reader = vtk.vtkXMLPolyDataReader()
+    reader.SetFileName(str(root / "cartilage_points.vtp"))
+    reader.Update()
+    assert reader.GetOutput().GetNumberOfPoints() == 200
+    t = sitk.ReadTransform(str(root / "alignment.tfm"))
+    moved = np.array(t.TransformPoint((1.0, 2.0, 3.0)))
+    expected = scene.get("alignment").data.apply(np.array([[1.0, 2.0, 3.0]]))[0]
+    assert np.allclose(moved, expected)
+    seq = sitk.ReadImage(str(root / "sweep.seq.mha"))
+    assert seq.GetSize() == (32, 24, 5)
+    assert np.array_equal(sitk.GetArrayFromImage(seq), scene.get("sweep").data.frames)
+    m = np.array(seq.GetMetaData("Seq_Frame0002_ImageToReferenceTransform").split(), float)
+    pose = scene.get("sweep").data.image_to_reference[2]
+    assert np.allclose(m.reshape(4, 4)[:3, 0], pose[:3, 0] * 0.12)  # PLUS: pixel -> mm
+    field = sitk.ReadImage(str(root / "transform.nii.gz"))
+    assert field.GetNumberOfComponentsPerPixel() == 3
+    markups = json.loads((root / "template_waypoints.mrk.json").read_text())
+    assert markups["markups"][0]["coordinateSystem"] == "LPS"
+    assert len(markups["markups"][0]["controlPoints"]) == 4
+
+
+def test_same_scene_same_bytes(tmp_path):
+    from tests.conftest import make_scene
+
+    a, b = make_scene(3).save(tmp_path / "a"), make_scene(3).save(tmp_path / "b")
+    for f in sorted(p.name for p in a.iterdir()):
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+
+
+def test_resave_links_unchanged_files_and_keeps_them_valid(scene, tmp_path):
+    scene.save(tmp_path / "s")
+    loaded = Scene.load(tmp_path / "s")
+    loaded.save(tmp_path / "t")
+    assert (tmp_path / "t" / "ct.nii.gz").stat().st_ino == (tmp_path / "s" / "ct.nii.gz").stat().st_ino
+    loaded.save(tmp_path / "s")  # over itself: files survive the swap
+    Scene.load(tmp_path / "s")
+
+
+def test_linear_transform_inverse_and_itk_round_trip():
+    from tests.conftest import rotation
+
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = rotation(10, 20, 30), [1, 2, 3]
+    t = LinearTransform(m)
+    pts = np.random.default_rng(0).normal(size=(10, 3))
+    assert np.allclose(t.inverse().apply(t.apply(pts)), pts)
+    assert np.allclose(LinearTransform.from_sitk(t.to_sitk()).matrix, m)
+    euler = sitk.Euler3DTransform((5.0, 0.0, 0.0), 0.1, 0.2, 0.3, (1.0, 2.0, 3.0))
+    lt = LinearTransform.from_sitk(euler)
+    assert np.allclose(lt.apply(pts[:1])[0], euler.TransformPoint(pts[0].tolist()))
+
+
+def test_displacement_field_interpolates_a_smooth_warp():
+    fn = lambda p: p + np.array([2.0, 0.0, 0.0]) * (p[:, :1] / 50.0)  # noqa: E731
+    t = DisplacementFieldTransform.from_function(fn, [-60] * 3, [60] * 3, 5.0)
+    pts = np.random.default_rng(1).uniform(-50, 50, size=(100, 3))
+    assert np.abs(t.apply(pts) - fn(pts)).max() < 1e-9  # linear warp: exact
+
+
+def test_save_refuses_to_overwrite_a_non_scene_folder(scene, tmp_path):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep")
+    with pytest.raises(Exception, match="not a scene folder"):
+        scene.save(tmp_path / "mine")
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
