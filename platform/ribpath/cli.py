@@ -83,12 +83,12 @@ def cmd_run(args: argparse.Namespace, registry: Registry) -> int:
 
     swaps = {k: v for k, v in (("registration", args.registration),
                                ("us_segmentation", args.segmentation)) if v}  # fmt: skip
-    config = apply_overrides(load_pipeline(args.pipeline), args.set, swaps)
-    runner = Runner(registry, config, until=args.until)
     scene = Scene()
     import_scene(scene, load_template(args.template), prefix_ground_truth="template_")
     if args.patient:
         import_scene(scene, load_patient(args.patient))
+    config = apply_overrides(load_pipeline(args.pipeline), args.set, swaps)
+    runner = Runner(registry, config, until=args.until)
     out = FsPath(args.output)
     with console.status("running") as status:
         runner.on_step = lambda step, method: status.update(f"step {step}: {method}")

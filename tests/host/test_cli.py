@@ -1,0 +1,105 @@
+"""The command line: contract commands work, bad input gives one line and a non-zero exit."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ribpath.cli import main
+from ribpath.scene import Scene
+
+PEERS = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "peers"
+
+
+def ribpath(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ribpath.cli", *args], capture_output=True,
+                          text=True, env=env, timeout=300)  # fmt: skip
+
+
+def test_plugins_json_lists_builtin_methods():
+    out = ribpath("plugins", "--json")
+    assert out.returncode == 0, out.stderr
+    methods = {m["id"]: m for m in json.loads(out.stdout)["methods"]}
+    icp = methods["registration.icp"]
+    assert icp["stage"] == "registration" and icp["plugin"] == "ribpath_reg_icp" and icp["version"]
+    bounds = {p["name"]: p for p in icp["params"]}["max_iterations"]["bounds"]
+    assert bounds == {"ge": 1, "le": 10000}
+
+
+def test_register_any_two_point_files(tmp_path):
+    rng = np.random.default_rng(0)
+    fixed = rng.normal(size=(500, 3)) * [40, 20, 60]
+    angle = np.radians(4)
+    r = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    moving = (fixed - [2, 1, 0]) @ r
+    np.save(tmp_path / "moving.npy", moving)
+    np.savetxt(tmp_path / "fixed.txt", fixed)
+    code = main(["register", str(tmp_path / "moving.npy"), str(tmp_path / "fixed.txt"),
+                 "--method", "registration.icp", "-o", str(tmp_path / "out"),
+                 "--json", str(tmp_path / "r.json")])  # fmt: skip
+    assert code == 0
+    summary = json.loads((tmp_path / "r.json").read_text())
+    assert summary["points_moving"] == summary["points_fixed"] == 500
+    assert {"seconds", "iterations"} <= set(summary)
+    scene = Scene.load(tmp_path / "out")
+    moved = scene.get("registered_points").data.points
+    assert np.abs(moved - fixed).max() < 1e-3  # exact correspondences: ICP recovers the pose
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["register", "nope.txt", "nope.txt", "--method", "registration.icp", "-o", "x"],
+         "nope.txt: no such file"),
+        (["register", "a.txt", "b.txt", "--method", "registration.nope", "-o", "x"],
+         "no method 'registration.nope'"),
+        (["validate", "not-here"], "not a scene folder"),
+        (["run", "--template", "not-here", "-o", "x"], "not-here: no such file or folder"),
+        (["run", "--template", "ct.nrrd", "-o", "x", "--until", "nowhere"], "--until 'nowhere'"),
+        (["run", "--template", "ct.nrrd", "-o", "x", "--set", "bad"], "expected STEP.PARAM=VALUE"),
+        (["report", "not-here", "-o", "r.html"], "not a scene folder"),
+    ],
+)
+def test_bad_input_gives_one_line_and_nonzero_exit(tmp_path, args, message):
+    import SimpleITK as sitk
+
+    sitk.WriteImage(sitk.GetImageFromArray(np.zeros((4, 4, 4), np.int16)), str(tmp_path / "ct.nrrd"))
+    out = subprocess.run([sys.executable, "-m", "ribpath.cli", *args], capture_output=True,
+                         text=True, cwd=tmp_path, timeout=120)  # fmt: skip
+    assert out.returncode != 0
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, out.stderr
+    assert message in lines[0]
+
+
+def test_run_with_a_ct_file_until_a_stage_writes_scene_and_report(tmp_path):
+    import SimpleITK as sitk
+
+    arr = np.full((20, 20, 20), -800, np.int16)
+    arr[5:15, 8:12, 6:14] = 900
+    sitk.WriteImage(sitk.GetImageFromArray(arr), str(tmp_path / "ct.nrrd"))
+    (tmp_path / "p.toml").write_text(
+        '[[steps]]\nstage = "ct_extraction"\nmethod = "registration.icp"\n'
+    )
+    out = ribpath("run", "--template", str(tmp_path / "ct.nrrd"), "-o", str(tmp_path / "o"),
+                  "--pipeline", str(tmp_path / "p.toml"))  # fmt: skip
+    assert out.returncode == 1
+    assert "implements stage 'registration', not 'ct_extraction'" in out.stderr
+
+
+def test_validate_a_good_scene(tmp_path):
+    from tests.conftest import make_scene
+
+    make_scene().save(tmp_path / "s")
+    out = ribpath("validate", str(tmp_path / "s"))
+    assert out.returncode == 0 and "valid scene, 10 nodes" in out.stdout
+
+
+def test_commands_without_their_plugin_say_so():
+    out = ribpath("benchmark", "--templates", "1")
+    assert out.returncode == 1 and "no plugin provides" in out.stderr

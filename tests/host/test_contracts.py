@@ -1,0 +1,37 @@
+"""Architecture rules: every hook documented, plugins independent, host knows no plugin."""
+
+from __future__ import annotations
+
+import inspect
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+from ribpath import hookspecs
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_every_hookspec_has_a_section_in_the_plugin_guide():
+    guide = (ROOT / "docs" / "plugin-guide.md").read_text()
+    headings = set(re.findall(r"^### `(\w+)`", guide, flags=re.M))
+    specs = {n for n, f in inspect.getmembers(hookspecs, inspect.isfunction)
+             if n.startswith("ribpath_")}  # fmt: skip
+    assert specs, "no hookspecs found"
+    assert specs <= headings, f"undocumented hooks: {sorted(specs - headings)}"
+
+
+def test_every_plugin_is_in_the_import_contracts_and_they_hold():
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    plugins = {p.name for p in (ROOT / "plugins").iterdir() if (p / "__init__.py").is_file()}
+    contracts = config["tool"]["importlinter"]["contracts"]
+    independent = next(c for c in contracts if c["type"] == "independence")
+    forbidden = next(c for c in contracts if c["type"] == "forbidden")
+    assert plugins == set(independent["modules"]) == set(forbidden["forbidden_modules"])
+    entry_points = set(config["project"]["entry-points"]["ribpath"].values())
+    assert plugins == entry_points, "every plugin package is registered as an entry point"
+    lint = Path(sys.executable).with_name("lint-imports")
+    out = subprocess.run([str(lint)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
