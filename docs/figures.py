@@ -18,9 +18,21 @@ def register_face() -> None:
     """ICP of probreg's face-x onto face-y: the 3-D view `ribpath report` embeds."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "reg"
-        subprocess.run([sys.executable, "-m", "ribpath.cli", "register",
-                        str(PEERS / "probreg-face-x.txt"), str(PEERS / "probreg-face-y.txt"),
-                        "--method", "registration.icp", "-o", str(out)], check=True)  # fmt: skip
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "ribpath.cli",
+                "register",
+                str(PEERS / "probreg-face-x.txt"),
+                str(PEERS / "probreg-face-y.txt"),
+                "--method",
+                "registration.icp",
+                "-o",
+                str(out),
+            ],
+            check=True,
+        )
         scene = Scene.load(out)
         nodes = [scene.get("fixed"), scene.get("registered_points")]
         png = views.render_3d(nodes, title="registration.icp: face-x moved onto face-y")

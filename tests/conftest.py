@@ -58,12 +58,19 @@ def make_scene(seed: int = 0) -> Scene:
     rigid = np.eye(4)
     rigid[:3, :3], rigid[:3, 3] = rotation(5, -3, 20), [10, -4, 2]
     field = DisplacementFieldTransform.from_function(
-        lambda p: p + np.sin(p / 30.0), [-50, -50, -50], [50, 50, 50], 10.0,
+        lambda p: p + np.sin(p / 30.0),
+        [-50, -50, -50],
+        [50, 50, 50],
+        10.0,
         native={"alpha": np.array([1.0, 2.0])},
-    )  # fmt: skip
+    )
     path = Path(
-        [Waypoint(f"L{i}", rng.normal(size=3) * 20, "L", "2-3", np.array([1.0, 0, 0]), True,
-                  {"k": i}) for i in range(4)]  # fmt: skip
+        [
+            Waypoint(
+                f"L{i}", rng.normal(size=3) * 20, "L", "2-3", np.array([1.0, 0, 0]), True, {"k": i}
+            )
+            for i in range(4)
+        ]
     )
     fig, ax = plt.subplots(figsize=(2, 2))
     ax.plot([0, 1], [seed, 1])

@@ -16,6 +16,16 @@ from ribpath.hookspecs import hookimpl
 from ribpath.stages import STAGES, Method, Params, Port, Stage
 
 __all__ = [
-    "STAGES", "DataError", "Method", "MethodError", "Params", "ParamsError", "Port",
-    "RibpathError", "SceneError", "Stage", "__version__", "hookimpl",
-]  # fmt: skip
+    "STAGES",
+    "DataError",
+    "Method",
+    "MethodError",
+    "Params",
+    "ParamsError",
+    "Port",
+    "RibpathError",
+    "SceneError",
+    "Stage",
+    "__version__",
+    "hookimpl",
+]

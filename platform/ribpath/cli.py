@@ -18,7 +18,7 @@ from ribpath.errors import RibpathError
 from ribpath.registry import ENV_PLUGINS, Registry, params_schema, plugin_filter
 
 Handler = Callable[[argparse.Namespace, Registry], int]
-console = Console(stderr=True, highlight=False)
+console = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 class Commands:
@@ -81,8 +81,11 @@ def cmd_run(args: argparse.Namespace, registry: Registry) -> int:
     from ribpath.render.report import write_report
     from ribpath.scene import Scene
 
-    swaps = {k: v for k, v in (("registration", args.registration),
-                               ("us_segmentation", args.segmentation)) if v}  # fmt: skip
+    swaps = {
+        k: v
+        for k, v in (("registration", args.registration), ("us_segmentation", args.segmentation))
+        if v
+    }
     scene = Scene()
     import_scene(scene, load_template(args.template), prefix_ground_truth="template_")
     if args.patient:
@@ -118,17 +121,26 @@ def cmd_register(args: argparse.Namespace, registry: Registry) -> int:
     params = registry.make_params(method, values, "register")
     moving, fixed = read_points(args.moving), read_points(args.fixed)
     with console.status(f"registering with {method.id}"):
-        out, seconds = registry.run_method(method, {"moving": moving, "fixed": fixed}, params,
-                                           "register")  # fmt: skip
-    prov = Provenance(method.id, method.plugin, method.version, params.model_dump(mode="json"),
-                      seconds, ["moving", "fixed"])  # fmt: skip
+        out, seconds = registry.run_method(
+            method, {"moving": moving, "fixed": fixed}, params, "register"
+        )
+    prov = Provenance(
+        method.id,
+        method.plugin,
+        method.version,
+        params.model_dump(mode="json"),
+        seconds,
+        ["moving", "fixed"],
+    )
     meta = {"from": "template", "to": "patient"}
-    scene = Scene([
-        Node("moving", "points", moving, "template", {"source": str(args.moving)}),
-        Node("fixed", "points", fixed, "patient", {"source": str(args.fixed)}),
-        Node("transform", "transform", out["transform"], "none", meta, prov),
-        Node("registered_points", "points", out["moved"], "patient", {}, prov),
-    ])  # fmt: skip
+    scene = Scene(
+        [
+            Node("moving", "points", moving, "template", {"source": str(args.moving)}),
+            Node("fixed", "points", fixed, "patient", {"source": str(args.fixed)}),
+            Node("transform", "transform", out["transform"], "none", meta, prov),
+            Node("registered_points", "points", out["moved"], "patient", {}, prov),
+        ]
+    )
     scene.meta["register"] = jsonable(out.get("diagnostics", {}))
     scene.save(args.output)
     diag = out.get("diagnostics", {})
@@ -179,15 +191,21 @@ def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
 
 def build_parser(registry: Registry) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="ribpath", description="Map an intercostal US scanning path from a CT template "
-        "onto a patient by registering costal-cartilage point clouds.")  # fmt: skip
+        prog="ribpath",
+        description="Map an intercostal US scanning path from a CT template "
+        "onto a patient by registering costal-cartilage point clouds.",
+    )
     parser.add_argument("--version", action="version", version=f"ribpath {__version__}")
-    parser.add_argument("--plugins", help=f"limit plugins: a,b loads only a and b; -c leaves c "
-                        f"out (same as {ENV_PLUGINS})")  # fmt: skip
+    parser.add_argument(
+        "--plugins",
+        help=f"limit plugins: a,b loads only a and b; -c leaves c out (same as {ENV_PLUGINS})",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     groups: dict[str, Any] = {}
-    for name, help_ in (("phantom", "make synthetic template/patient scenes"),
-                        ("train", "train a method's model")):  # fmt: skip
+    for name, help_ in (
+        ("phantom", "make synthetic template/patient scenes"),
+        ("train", "train a method's model"),
+    ):
         g = sub.add_parser(name, help=help_, description=help_)
         groups[name] = g.add_subparsers(dest=f"{name}_command", metavar="WHAT")
         g.set_defaults(handler=_group_help(g, name))
@@ -207,8 +225,9 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="STEP.PARAM=VALUE")
     p.add_argument("--json", metavar="FILE", help="write a summary JSON")
 
-    p = commands.add("register", "register two point sets with any registration method",
-                     cmd_register)  # fmt: skip
+    p = commands.add(
+        "register", "register two point sets with any registration method", cmd_register
+    )
     p.add_argument("moving", help="moving points (.vtp/.ply/.txt/.npy)")
     p.add_argument("fixed", help="fixed points (.vtp/.ply/.txt/.npy)")
     p.add_argument("--method", required=True, help="registration method id")
@@ -220,15 +239,15 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
     p.add_argument("scene")
     p.add_argument("-o", "--output", required=True)
 
-    p = commands.add("validate", "check a scene folder (manifest, paths, hashes, contents)",
-                     cmd_validate)  # fmt: skip
+    p = commands.add(
+        "validate", "check a scene folder (manifest, paths, hashes, contents)", cmd_validate
+    )
     p.add_argument("scene")
 
     p = commands.add("demo", "run the whole chain on embedded default data", cmd_demo)
     p.add_argument("-o", "--output", default="demo-out")
 
-    p = commands.add("benchmark", "score registration methods over a phantom cohort",
-                     cmd_benchmark)  # fmt: skip
+    p = commands.add("benchmark", "score registration methods over a phantom cohort", cmd_benchmark)
     for flag in ("--templates", "--patients", "--seed"):
         p.add_argument(flag, type=int, default=1)
     p.add_argument("--methods")

@@ -6,7 +6,6 @@ from pathlib import Path as FsPath
 
 from rich.console import Console
 
-from ribpath.errors import RibpathError
 from ribpath.inputs import import_scene
 from ribpath.pipeline import Runner, load_pipeline, run_summary
 from ribpath.registry import Registry
@@ -28,9 +27,15 @@ def _source(registry: Registry, method_id: str, seed: int, out: FsPath) -> Scene
 
 def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
     """Run every stage whose method is installed, in chain order, and report."""
-    if TEMPLATE_SOURCE not in registry.methods:
-        raise RibpathError(f"demo needs method '{TEMPLATE_SOURCE}' (the phantom plugin)")
     config = load_pipeline()
+    if TEMPLATE_SOURCE not in registry.methods:
+        report = write_report(Scene(), registry, out / "report.html", title="ribpath demo")
+        console.print(
+            f"demo: no '{TEMPLATE_SOURCE}' method is installed (the phantom plugin makes the "
+            f"default data), so no stage can run; installed methods: "
+            f"{', '.join(registry.methods) or 'none'}; report: {report}"
+        )
+        return 0
     available = []
     for step in config.steps:
         if step.method not in registry.methods:
@@ -39,8 +44,11 @@ def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
     missing = [s for s in CHAIN if s not in available]
     with console.status("making phantom template and patient"):
         template = _source(registry, TEMPLATE_SOURCE, 1, out / "template")
-        patient = _source(registry, PATIENT_SOURCE, 2, out / "patient") if (
-            PATIENT_SOURCE in registry.methods) else Scene()  # fmt: skip
+        patient = (
+            _source(registry, PATIENT_SOURCE, 2, out / "patient")
+            if (PATIENT_SOURCE in registry.methods)
+            else Scene()
+        )
     scene = Scene()
     import_scene(scene, template, prefix_ground_truth="template_")
     import_scene(scene, patient)

@@ -189,8 +189,11 @@ class Runner:
                 inputs[port_name] = scene.get(port.node).data
                 used.append(port.node)
             elif not port.optional:
-                makers = [st.name for st in STAGES.values() if
-                          any(p.node == port.node for p in st.outputs.values())]  # fmt: skip
+                makers = [
+                    st.name
+                    for st in STAGES.values()
+                    if any(p.node == port.node for p in st.outputs.values())
+                ]
                 made_by = f" (made by stage '{makers[0]}')" if makers else ""
                 raise PipelineError(
                     f"step '{s.step}' needs node '{port.node}'{made_by}, which the scene lacks"

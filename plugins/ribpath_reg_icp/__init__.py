@@ -62,10 +62,15 @@ def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
         if kernel is not None:
             raise ValueError("robust_kernel needs estimation = point_to_plane in open3d")
     result = reg.registration_icp(
-        source, target, p.max_correspondence_mm, initial.matrix, estimation,
-        reg.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=p.relative_rmse,
-                                   max_iteration=p.max_iterations),
-    )  # fmt: skip
+        source,
+        target,
+        p.max_correspondence_mm,
+        initial.matrix,
+        estimation,
+        reg.ICPConvergenceCriteria(
+            relative_fitness=1e-9, relative_rmse=p.relative_rmse, max_iteration=p.max_iterations
+        ),
+    )
     transform = LinearTransform(np.asarray(result.transformation))
     moved = pv.PolyData(transform.apply(moving.points))
     for name in moving.point_data:

@@ -14,7 +14,8 @@ import pytest
 import pyvista as pv
 
 from ribpath.errors import DataError, RibpathError, SceneError
-from ribpath.scene import LinearTransform, Node, Path as WPath, Scene, Sweep, Waypoint
+from ribpath.scene import LinearTransform, Node, Scene, Sweep, Waypoint
+from ribpath.scene import Path as WPath
 from tests.conftest import make_scene, make_sweep
 
 
@@ -165,11 +166,25 @@ def not_a_folder(root):
 
 
 LOAD_CASES: list[Callable[[Path], str]] = [
-    truncated_nifti, gzip_ok_but_nifti_short, dotdot_path, absolute_path, symlink_escape,
-    wrong_version, not_a_ribpath_manifest, malformed_json, missing_file, hash_mismatch,
-    wrong_kind, unknown_kind, duplicate_ids, missing_manifest_field, corrupt_sequence,
-    markups_not_json_object, png_not_png, not_a_folder,
-]  # fmt: skip
+    truncated_nifti,
+    gzip_ok_but_nifti_short,
+    dotdot_path,
+    absolute_path,
+    symlink_escape,
+    wrong_version,
+    not_a_ribpath_manifest,
+    malformed_json,
+    missing_file,
+    hash_mismatch,
+    wrong_kind,
+    unknown_kind,
+    duplicate_ids,
+    missing_manifest_field,
+    corrupt_sequence,
+    markups_not_json_object,
+    png_not_png,
+    not_a_folder,
+]
 
 
 @pytest.fixture(scope="module")
@@ -209,19 +224,32 @@ BAD_NODES = {
     "nan points": (Node("p", "points", pv.PolyData(np.array([[0, 0, np.nan]] * 3))), "NaN"),
     "empty points": (Node("p", "points", pv.PolyData()), "empty"),
     "mesh without faces": (Node("m", "mesh", pv.PolyData(np.eye(3))), "no faces"),
-    "empty sweep": (Node("s", "sweep", _sweep(frames=np.zeros((0, 4, 4), np.uint8),
-                    image_to_reference=np.zeros((0, 4, 4)), timestamps=np.zeros(0))),
-                    "no frames"),  # fmt: skip
+    "empty sweep": (
+        Node(
+            "s",
+            "sweep",
+            _sweep(
+                frames=np.zeros((0, 4, 4), np.uint8),
+                image_to_reference=np.zeros((0, 4, 4)),
+                timestamps=np.zeros(0),
+            ),
+        ),
+        "no frames",
+    ),
     "frame/pose mismatch": (
         Node("s", "sweep", _sweep(image_to_reference=np.tile(np.eye(4), (3, 1, 1)))),
         "5 frames but image_to_reference",
     ),
-    "frame/timestamp mismatch": (Node("s", "sweep", _sweep(timestamps=np.zeros(2))),
-                                 "2 timestamps"),  # fmt: skip
+    "frame/timestamp mismatch": (
+        Node("s", "sweep", _sweep(timestamps=np.zeros(2))),
+        "2 timestamps",
+    ),
     "non-orthonormal pose": (Node("s", "sweep", _bad_rotation()), "frame 2"),
     "float sweep frames": (Node("s", "sweep", _sweep(frames=np.zeros((5, 4, 4)))), "uint8"),
     "time going backwards": (
-        Node("s", "sweep", _sweep(timestamps=np.array([0, 1, 2, 1.5, 3.0]))), "increasing"),
+        Node("s", "sweep", _sweep(timestamps=np.array([0, 1, 2, 1.5, 3.0]))),
+        "increasing",
+    ),
     "non-rigid 'rigid' transform": (
         Node("t", "transform", LinearTransform(np.diag([2.0, 1, 1, 1])), meta={"rigid": True}),
         "not orthonormal",
@@ -230,11 +258,15 @@ BAD_NODES = {
         Node("w", "path", WPath([Waypoint("a", np.zeros(3)), Waypoint("a", np.ones(3))])),
         "duplicate waypoint ids",
     ),
-    "nan waypoint": (Node("w", "path", WPath([Waypoint("a", np.array([0, np.nan, 0]))])),
-                     "waypoint 'a'"),  # fmt: skip
+    "nan waypoint": (
+        Node("w", "path", WPath([Waypoint("a", np.array([0, np.nan, 0]))])),
+        "waypoint 'a'",
+    ),
     "table with NaN": (Node("t", "table", {"x": float("nan")}), "finite"),
-    "labelmap without names": (Node("l", "labelmap", make_scene().get("ct_labels").data),
-                               "meta['labels']"),  # fmt: skip
+    "labelmap without names": (
+        Node("l", "labelmap", make_scene().get("ct_labels").data),
+        "meta['labels']",
+    ),
     "unknown kind": (Node("x", "hologram", 1), "unknown kind"),
     "bad node id": (Node("../x", "table", {}), "node id"),
 }

@@ -17,8 +17,13 @@ PEERS = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "peers"
 
 
 def ribpath(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "ribpath.cli", *args], capture_output=True,
-                          text=True, env=env, timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "ribpath.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
 
 
 def test_plugins_json_lists_builtin_methods():
@@ -39,9 +44,19 @@ def test_register_any_two_point_files(tmp_path):
     moving = (fixed - [2, 1, 0]) @ r
     np.save(tmp_path / "moving.npy", moving)
     np.savetxt(tmp_path / "fixed.txt", fixed)
-    code = main(["register", str(tmp_path / "moving.npy"), str(tmp_path / "fixed.txt"),
-                 "--method", "registration.icp", "-o", str(tmp_path / "out"),
-                 "--json", str(tmp_path / "r.json")])  # fmt: skip
+    code = main(
+        [
+            "register",
+            str(tmp_path / "moving.npy"),
+            str(tmp_path / "fixed.txt"),
+            "--method",
+            "registration.icp",
+            "-o",
+            str(tmp_path / "out"),
+            "--json",
+            str(tmp_path / "r.json"),
+        ]
+    )
     assert code == 0
     summary = json.loads((tmp_path / "r.json").read_text())
     assert summary["points_moving"] == summary["points_fixed"] == 500
@@ -54,10 +69,14 @@ def test_register_any_two_point_files(tmp_path):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["register", "nope.txt", "nope.txt", "--method", "registration.icp", "-o", "x"],
-         "nope.txt: no such file"),
-        (["register", "a.txt", "b.txt", "--method", "registration.nope", "-o", "x"],
-         "no method 'registration.nope'"),
+        (
+            ["register", "nope.txt", "nope.txt", "--method", "registration.icp", "-o", "x"],
+            "nope.txt: no such file",
+        ),
+        (
+            ["register", "a.txt", "b.txt", "--method", "registration.nope", "-o", "x"],
+            "no method 'registration.nope'",
+        ),
         (["validate", "not-here"], "not a scene folder"),
         (["run", "--template", "not-here", "-o", "x"], "not-here: no such file or folder"),
         (["run", "--template", "ct.nrrd", "-o", "x", "--until", "nowhere"], "--until 'nowhere'"),
@@ -68,9 +87,16 @@ def test_register_any_two_point_files(tmp_path):
 def test_bad_input_gives_one_line_and_nonzero_exit(tmp_path, args, message):
     import SimpleITK as sitk
 
-    sitk.WriteImage(sitk.GetImageFromArray(np.zeros((4, 4, 4), np.int16)), str(tmp_path / "ct.nrrd"))
-    out = subprocess.run([sys.executable, "-m", "ribpath.cli", *args], capture_output=True,
-                         text=True, cwd=tmp_path, timeout=120)  # fmt: skip
+    sitk.WriteImage(
+        sitk.GetImageFromArray(np.zeros((4, 4, 4), np.int16)), str(tmp_path / "ct.nrrd")
+    )
+    out = subprocess.run(
+        [sys.executable, "-m", "ribpath.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert out.returncode != 0
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, out.stderr
@@ -86,8 +112,15 @@ def test_run_with_a_ct_file_until_a_stage_writes_scene_and_report(tmp_path):
     (tmp_path / "p.toml").write_text(
         '[[steps]]\nstage = "ct_extraction"\nmethod = "registration.icp"\n'
     )
-    out = ribpath("run", "--template", str(tmp_path / "ct.nrrd"), "-o", str(tmp_path / "o"),
-                  "--pipeline", str(tmp_path / "p.toml"))  # fmt: skip
+    out = ribpath(
+        "run",
+        "--template",
+        str(tmp_path / "ct.nrrd"),
+        "-o",
+        str(tmp_path / "o"),
+        "--pipeline",
+        str(tmp_path / "p.toml"),
+    )
     assert out.returncode == 1
     assert "implements stage 'registration', not 'ct_extraction'" in out.stderr
 

@@ -17,8 +17,9 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_every_hookspec_has_a_section_in_the_plugin_guide():
     guide = (ROOT / "docs" / "plugin-guide.md").read_text()
     headings = set(re.findall(r"^### `(\w+)`", guide, flags=re.M))
-    specs = {n for n, f in inspect.getmembers(hookspecs, inspect.isfunction)
-             if n.startswith("ribpath_")}  # fmt: skip
+    specs = {
+        n for n, f in inspect.getmembers(hookspecs, inspect.isfunction) if n.startswith("ribpath_")
+    }
     assert specs, "no hookspecs found"
     assert specs <= headings, f"undocumented hooks: {sorted(specs - headings)}"
 

@@ -14,13 +14,15 @@ EXTERNAL = Path(__file__).resolve().parents[1] / "plugins" / "external"
 
 
 def _pip(*args: str) -> None:
-    subprocess.run([sys.executable, "-m", "pip", "-q", *args], check=True, timeout=300,
-                   capture_output=True)  # fmt: skip
+    subprocess.run(
+        [sys.executable, "-m", "pip", "-q", *args], check=True, timeout=300, capture_output=True
+    )
 
 
 def _ribpath(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "ribpath.cli", *args], capture_output=True,
-                          text=True, timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "ribpath.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def _method_ids() -> set[str]:
@@ -40,8 +42,17 @@ def test_install_list_run_uninstall(tmp_path):
         (tmp_path / "p.toml").write_text(
             '[[steps]]\nstage = "ct_extraction"\nmethod = "example.bone-threshold"\n'
         )
-        out = _ribpath("run", "--template", str(tmp_path / "ct.nii.gz"), "-o", str(tmp_path / "o"),
-                       "--pipeline", str(tmp_path / "p.toml"), "--json", str(tmp_path / "s.json"))
+        out = _ribpath(
+            "run",
+            "--template",
+            str(tmp_path / "ct.nii.gz"),
+            "-o",
+            str(tmp_path / "o"),
+            "--pipeline",
+            str(tmp_path / "p.toml"),
+            "--json",
+            str(tmp_path / "s.json"),
+        )
         assert out.returncode == 0, out.stderr
         summary = json.loads((tmp_path / "s.json").read_text())
         stage = summary["stages"]["ct_extraction"]

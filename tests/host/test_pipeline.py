@@ -29,8 +29,9 @@ method = "registration.icp"
 
 @pytest.fixture
 def registry():
-    return Registry(only={"ribpath_reg_icp"}, exclude=set(), plugins={"basic": BASIC,
-                                                                     "broken": BROKEN})  # fmt: skip
+    return Registry(
+        only={"ribpath_reg_icp"}, exclude=set(), plugins={"basic": BASIC, "broken": BROKEN}
+    )
 
 
 def _ct() -> sitk.Image:
@@ -45,8 +46,9 @@ def _scene() -> Scene:
     from tests.conftest import make_scene
 
     patient = make_scene().get("cartilage_points").data.copy()
-    return Scene([Node("ct", "image", _ct(), "template"),
-                  Node("us_points", "points", patient, "patient")])  # fmt: skip
+    return Scene(
+        [Node("ct", "image", _ct(), "template"), Node("us_points", "points", patient, "patient")]
+    )
 
 
 def _config(tmp_path, text=PIPELINE):
@@ -88,8 +90,10 @@ def test_a_failing_step_keeps_earlier_results_and_names_the_step(registry, tmp_p
 
 def test_everything_is_checked_before_anything_runs(registry, tmp_path):
     with pytest.raises(PipelineError, match="step 'registration': no method 'registration.nope'"):
-        Runner(registry, apply_overrides(_config(tmp_path),
-                                         methods={"registration": "registration.nope"}))  # fmt: skip
+        Runner(
+            registry,
+            apply_overrides(_config(tmp_path), methods={"registration": "registration.nope"}),
+        )
     with pytest.raises(ParamsError, match="ct_extraction.threshold_hu"):
         Runner(registry, apply_overrides(_config(tmp_path), ["ct_extraction.threshold_hu=-5000"]))
     with pytest.raises(ParamsError, match="no step 'ct'"):
@@ -100,7 +104,9 @@ def test_everything_is_checked_before_anything_runs(registry, tmp_path):
 
 def test_missing_input_names_the_node_and_its_maker(registry, tmp_path):
     scene = Scene([Node("ct", "image", _ct(), "template")])
-    with pytest.raises(PipelineError, match="needs node 'us_points' \\(made by stage 'compounding'\\)"):
+    with pytest.raises(
+        PipelineError, match="needs node 'us_points' \\(made by stage 'compounding'\\)"
+    ):
         Runner(registry, _config(tmp_path)).run(scene)
 
 

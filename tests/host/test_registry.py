@@ -30,8 +30,15 @@ def test_opt_out_limits_which_plugins_load(monkeypatch):
 
 def test_duplicate_ids_name_both_plugins():
     with pytest.raises(PluginError, match="'one' and 'two'"):
-        Registry(entry_points=False, plugins={"one": BASIC, "two": plugin(
-            Method("ct.test-threshold", "ct_extraction", Params, lambda i, p: {}))})  # fmt: skip
+        Registry(
+            entry_points=False,
+            plugins={
+                "one": BASIC,
+                "two": plugin(
+                    Method("ct.test-threshold", "ct_extraction", Params, lambda i, p: {})
+                ),
+            },
+        )
 
 
 @pytest.mark.parametrize(
@@ -56,7 +63,9 @@ def test_a_hook_that_raises_is_reported_with_its_plugin():
         raise ImportError("no torch")
 
     with pytest.raises(PluginError, match="plugin 'sick'.*no torch"):
-        Registry(entry_points=False, plugins={"sick": SimpleNamespace(ribpath_methods=ribpath_methods)})
+        Registry(
+            entry_points=False, plugins={"sick": SimpleNamespace(ribpath_methods=ribpath_methods)}
+        )
 
 
 def test_selection_is_by_exact_id():

@@ -50,7 +50,13 @@ def test_plugin_sections_are_escaped_and_broken_ones_reported():
     reg = Registry(entry_points=False, plugins={"good": good})
     html = build_report(make_scene(), reg)
     assert "<script>" not in html and "&lt;script&gt;" in html and "&lt;b&gt;x" in html
-    reg2 = Registry(entry_points=False, plugins={"bad": SimpleNamespace(
-        ribpath_report_sections=hookimpl(specname="ribpath_report_sections")(bad_sections))})  # fmt: skip
+    reg2 = Registry(
+        entry_points=False,
+        plugins={
+            "bad": SimpleNamespace(
+                ribpath_report_sections=hookimpl(specname="ribpath_report_sections")(bad_sections)
+            )
+        },
+    )
     html2 = build_report(make_scene(), reg2)
     assert "plugin &#x27;bad&#x27; report section failed: RuntimeError: no luck" in html2

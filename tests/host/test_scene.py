@@ -39,8 +39,9 @@ def test_files_open_with_independent_readers(scene, tmp_path):
     root = scene.save(tmp_path / "s")
     nii = nibabel.load(root / "ct.nii.gz")
     assert nii.shape == (16, 14, 12)
-    assert np.array_equal(np.asarray(nii.dataobj).transpose(2, 1, 0),
-                          sitk.GetArrayFromImage(scene.get("ct").data))  # fmt: skip
+    assert np.array_equal(
+        np.asarray(nii.dataobj).transpose(2, 1, 0), sitk.GetArrayFromImage(scene.get("ct").data)
+    )
     reader = vtk.vtkXMLPolyDataReader()
     reader.SetFileName(str(root / "cartilage_points.vtp"))
     reader.Update()
@@ -74,7 +75,9 @@ def test_resave_links_unchanged_files_and_keeps_them_valid(scene, tmp_path):
     scene.save(tmp_path / "s")
     loaded = Scene.load(tmp_path / "s")
     loaded.save(tmp_path / "t")
-    assert (tmp_path / "t" / "ct.nii.gz").stat().st_ino == (tmp_path / "s" / "ct.nii.gz").stat().st_ino
+    assert (tmp_path / "t" / "ct.nii.gz").stat().st_ino == (
+        tmp_path / "s" / "ct.nii.gz"
+    ).stat().st_ino
     loaded.save(tmp_path / "s")  # over itself: files survive the swap
     Scene.load(tmp_path / "s")
 

@@ -34,7 +34,9 @@ def centroid_path(inputs, p: Params):
 def shift_source(inputs, p: Params):
     rng = np.random.default_rng(p.seed)
     pts = rng.normal(size=(300, 3)) * [30, 8, 40]
-    return {"nodes": [Node("us_points", "points", pv.PolyData(pts + [5, 0, 0]), "patient")]}
+    return {
+        "nodes": [Node("us_points", "points", pv.PolyData(pts + np.array([5.0, 0, 0])), "patient")]
+    }
 
 
 def raising(inputs, p):

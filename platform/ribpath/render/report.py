@@ -87,8 +87,10 @@ def scene_sections(scene: Scene) -> list[ReportSection]:
             sections.append(ReportSection(f"{node.kind}: {node.id}", "", None, [png]))
         elif node.kind == "sweep":
             s = node.data
-            text = (f"{s.n_frames} frames of {s.frames.shape[2]} x {s.frames.shape[1]} px, "
-                    f"spacing {s.spacing[0]:.3f} x {s.spacing[1]:.3f} mm")  # fmt: skip
+            text = (
+                f"{s.n_frames} frames of {s.frames.shape[2]} x {s.frames.shape[1]} px, "
+                f"spacing {s.spacing[0]:.3f} x {s.spacing[1]:.3f} mm"
+            )
             masks = node.id.endswith("masks")
             png = views.sweep_frames(s, node.id, masks=masks)
             sections.append(ReportSection(f"sweep: {node.id}", text, None, [png]))
@@ -128,17 +130,31 @@ def build_report(scene: Scene, registry: Registry, title: str = "ribpath report"
                 raise TypeError("must return a list of ReportSection")
             sections += extra
         except Exception as exc:  # a plugin's broken section must not lose the report
-            errors.append(f"plugin '{impl.plugin_name}' report section failed: "
-                          f"{type(exc).__name__}: {exc}")  # fmt: skip
+            errors.append(
+                f"plugin '{impl.plugin_name}' report section failed: {type(exc).__name__}: {exc}"
+            )
     steps = scene.meta.get("steps", [])
     body = [f"<h1>{html.escape(title)}</h1>"]
     body += [f'<p class="err">{html.escape(e)}</p>' for e in errors]
     if steps:
-        rows = [{k: s.get(k) for k in ("step", "stage", "method", "plugin", "seconds", "metrics")}
-                for s in steps]  # fmt: skip
+        rows = [
+            {k: s.get(k) for k in ("step", "stage", "method", "plugin", "seconds", "metrics")}
+            for s in steps
+        ]
         body.append("<h2>Pipeline steps</h2>" + _table(rows))
     body += [_section(s) for s in sections]
     body.append("<h2>Provenance</h2>" + _table(provenance_rows(scene)))
+    methods = [
+        {
+            "id": m.id,
+            "stage": m.stage,
+            "plugin": m.plugin,
+            "version": m.version,
+            "summary": m.summary,
+        }
+        for m in registry.methods.values()
+    ]
+    body.append("<h2>Installed methods</h2>" + _table(methods))
     return (
         f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
         f"<style>{CSS}</style></head><body>{''.join(body)}</body></html>\n"

@@ -22,8 +22,22 @@ if not os.environ.get("DISPLAY"):
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 pv.OFF_SCREEN = True
 
-PALETTE = ["#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f032e6",
-           "#bfef45", "#469990", "#9a6324", "#800000", "#808000", "#000075", "#a9a9a9"]  # fmt: skip
+PALETTE = [
+    "#e6194b",
+    "#3cb44b",
+    "#4363d8",
+    "#f58231",
+    "#911eb4",
+    "#42d4f4",
+    "#f032e6",
+    "#bfef45",
+    "#469990",
+    "#9a6324",
+    "#800000",
+    "#808000",
+    "#000075",
+    "#a9a9a9",
+]
 
 
 def png_bytes(rgb: np.ndarray) -> bytes:
@@ -117,8 +131,11 @@ def image_slices(img: sitk.Image, title: str, labels: bool = False) -> bytes:
         arr = arr[None]
     sx, sy, sz = [*img.GetSpacing(), 1.0][:3]
     z, y, x = (s // 2 for s in arr.shape)
-    views = [("axial", arr[z], sy / sx), ("coronal", arr[::-1, y, :], sz / sx),
-             ("sagittal", arr[::-1, :, x], sz / sy)]  # fmt: skip
+    views = [
+        ("axial", arr[z], sy / sx),
+        ("coronal", arr[::-1, y, :], sz / sx),
+        ("sagittal", arr[::-1, :, x], sz / sy),
+    ]
     fig, axes = plt.subplots(1, 3, figsize=(12, 4))
     for ax, (name, sl, aspect) in zip(axes, views, strict=True):
         if labels:
@@ -138,8 +155,13 @@ def sweep_frames(sweep: Sweep, title: str, count: int = 8, masks: bool = False) 
     h, w = sweep.frames.shape[1:]
     extent = (0, w * sweep.spacing[0], h * sweep.spacing[1], 0)
     for ax, i in zip(axes[0], idx, strict=True):
-        ax.imshow(sweep.frames[i], cmap="viridis" if masks else "gray", extent=extent,
-                  vmin=0, vmax=int(sweep.frames.max()) if masks else 255)  # fmt: skip
+        ax.imshow(
+            sweep.frames[i],
+            cmap="viridis" if masks else "gray",
+            extent=extent,
+            vmin=0,
+            vmax=int(sweep.frames.max()) if masks else 255,
+        )
         ax.set_title(f"frame {i}", fontsize=8)
         ax.axis("off")
     fig.suptitle(title)

@@ -7,7 +7,19 @@ from ribpath.scene.storage import read_sequence_metafile, same_data
 from ribpath.scene.transforms import DisplacementFieldTransform, LinearTransform, Transform
 
 __all__ = [
-    "FRAMES", "KINDS", "DisplacementFieldTransform", "LinearTransform", "Node", "Path",
-    "Provenance", "Scene", "Sweep", "Transform", "Waypoint", "label_names", "labelled_points",
-    "read_sequence_metafile", "same_data",
-]  # fmt: skip
+    "FRAMES",
+    "KINDS",
+    "DisplacementFieldTransform",
+    "LinearTransform",
+    "Node",
+    "Path",
+    "Provenance",
+    "Scene",
+    "Sweep",
+    "Transform",
+    "Waypoint",
+    "label_names",
+    "labelled_points",
+    "read_sequence_metafile",
+    "same_data",
+]

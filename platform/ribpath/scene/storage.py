@@ -34,9 +34,15 @@ MARKUPS_SCHEMA = (
     "Resources/Schema/markups-schema-v1.0.3.json#"
 )
 _INTEGER_PIXELS = {
-    sitk.sitkUInt8, sitk.sitkInt8, sitk.sitkUInt16, sitk.sitkInt16,
-    sitk.sitkUInt32, sitk.sitkInt32, sitk.sitkUInt64, sitk.sitkInt64,
-}  # fmt: skip
+    sitk.sitkUInt8,
+    sitk.sitkInt8,
+    sitk.sitkUInt16,
+    sitk.sitkInt16,
+    sitk.sitkUInt32,
+    sitk.sitkInt32,
+    sitk.sitkUInt64,
+    sitk.sitkInt64,
+}
 
 
 @dataclass(frozen=True)
@@ -270,7 +276,9 @@ def _write_sweep(sweep: Sweep, path: FsPath) -> dict[str, FsPath]:
     for i in range(n):
         m = (sweep.image_to_reference[i] @ scale).ravel()
         lines.append(f"Seq_Frame{i:04d}_FrameNumber = {i}")
-        lines.append(f"Seq_Frame{i:04d}_ImageToReferenceTransform = " + " ".join(repr(float(v)) for v in m))
+        lines.append(
+            f"Seq_Frame{i:04d}_ImageToReferenceTransform = " + " ".join(repr(float(v)) for v in m)
+        )
         lines.append(f"Seq_Frame{i:04d}_ImageToReferenceTransformStatus = OK")
         lines.append(f"Seq_Frame{i:04d}_Timestamp = {float(sweep.timestamps[i])!r}")
         lines.append(f"Seq_Frame{i:04d}_ImageStatus = OK")
@@ -282,12 +290,27 @@ def _write_sweep(sweep: Sweep, path: FsPath) -> dict[str, FsPath]:
 
 
 _STANDARD_KEYS = {
-    "ObjectType", "NDims", "AnatomicalOrientation", "BinaryData", "BinaryDataByteOrderMSB",
-    "CompressedData", "CompressedDataSize", "DimSize", "ElementNumberOfChannels",
-    "ElementSpacing", "ElementType", "Kinds", "UltrasoundImageOrientation",
-    "UltrasoundImageType", "ribpath_PixelSpacing", "ElementDataFile", "Offset",
-    "TransformMatrix", "CenterOfRotation", "ElementByteOrderMSB",
-}  # fmt: skip
+    "ObjectType",
+    "NDims",
+    "AnatomicalOrientation",
+    "BinaryData",
+    "BinaryDataByteOrderMSB",
+    "CompressedData",
+    "CompressedDataSize",
+    "DimSize",
+    "ElementNumberOfChannels",
+    "ElementSpacing",
+    "ElementType",
+    "Kinds",
+    "UltrasoundImageOrientation",
+    "UltrasoundImageType",
+    "ribpath_PixelSpacing",
+    "ElementDataFile",
+    "Offset",
+    "TransformMatrix",
+    "CenterOfRotation",
+    "ElementByteOrderMSB",
+}
 
 
 def read_sequence_metafile(path: FsPath) -> Sweep:
@@ -343,8 +366,9 @@ def read_sequence_metafile(path: FsPath) -> Sweep:
     meta = {
         k: v for k, v in header.items() if k not in _STANDARD_KEYS and not k.startswith("Seq_Frame")
     }
-    return Sweep(frames=frames, image_to_reference=poses, timestamps=stamps, spacing=(sx, sy),
-                 meta=meta)  # fmt: skip
+    return Sweep(
+        frames=frames, image_to_reference=poses, timestamps=stamps, spacing=(sx, sy), meta=meta
+    )
 
 
 def _read_sweep(path: FsPath, sidecars: dict[str, FsPath]) -> Sweep:
@@ -360,8 +384,9 @@ def write_npz(arrays: dict[str, np.ndarray], path: FsPath) -> None:
         for name in sorted(arrays):
             buf = io.BytesIO()
             np.save(buf, np.asarray(arrays[name]), allow_pickle=False)
-            zf.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0)),
-                        buf.getvalue())  # fmt: skip
+            zf.writestr(
+                zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0)), buf.getvalue()
+            )
 
 
 def _write_transform(

@@ -26,5 +26,12 @@ def bone_points(inputs, params: BoneParams):
 
 @hookimpl
 def ribpath_methods():
-    return [Method("example.bone-threshold", "ct_extraction", BoneParams, bone_points,
-                   "bone points by HU threshold (example plugin)")]
+    return [
+        Method(
+            "example.bone-threshold",
+            "ct_extraction",
+            BoneParams,
+            bone_points,
+            "bone points by HU threshold (example plugin)",
+        )
+    ]
