@@ -306,8 +306,8 @@ def main(argv: list[str] | None = None) -> int:
     except RibpathError as exc:
         console.print(f"error: {exc}", markup=False, style="red", soft_wrap=True)
         return 1
-    except KeyboardInterrupt:
-        console.print("interrupted")
+    except KeyboardInterrupt as exc:
+        console.print(f"interrupted {exc}".strip(), markup=False)
         return 130
     except Exception as exc:  # one line, not a traceback, unless asked for
         if os.environ.get("RIBPATH_DEBUG"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path as FsPath
 
 import numpy as np
@@ -65,7 +66,7 @@ def import_scene(target: Scene, source: Scene, prefix_ground_truth: str = "") ->
     """
     for node in source:
         if prefix_ground_truth and node.id.startswith("gt_"):
-            node.id = prefix_ground_truth + node.id
+            node = replace(node, id=prefix_ground_truth + node.id)
         target.add(node)
 
 

@@ -199,7 +199,9 @@ class Registry:
         try:
             out = method.run(inputs, params)
         except KeyboardInterrupt:
-            raise
+            raise KeyboardInterrupt(
+                f"step '{step}': method '{method.id}' (plugin '{method.plugin}')"
+            ) from None
         except SystemExit as exc:
             raise fail(f"called sys.exit({exc.code!r})") from None
         except Exception as exc:

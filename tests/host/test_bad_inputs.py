@@ -297,3 +297,13 @@ def test_data_broken_after_add_is_refused_at_save_without_touching_the_old_scene
 
 def test_all_errors_are_ribpath_errors():
     assert issubclass(SceneError, RibpathError) and issubclass(DataError, RibpathError)
+
+
+def test_unknown_provenance_fields_are_refused_naming_the_manifest(saved, tmp_path):
+    root = tmp_path / "scene"
+    shutil.copytree(saved, root)
+    doc = _manifest(root)
+    _node(doc, "ct")["provenance"]["colour"] = "blue"
+    _write_manifest(root, doc)
+    with pytest.raises(SceneError, match="scene.json: invalid manifest at nodes.0.provenance"):
+        Scene.load(root)

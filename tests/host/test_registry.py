@@ -105,3 +105,15 @@ def test_params_are_checked_with_bounds_and_unknown_names():
         reg.make_params(m, {"threshold_hu": 99999}, "ct")
     with pytest.raises(ParamsError, match="ct.thresold"):
         reg.make_params(m, {"thresold": 1}, "ct")
+
+
+def test_keyboard_interrupt_stops_the_host_and_names_the_method():
+    def interrupted(inputs, p):
+        raise KeyboardInterrupt
+
+    reg = Registry(
+        entry_points=False,
+        plugins={"slow": plugin(Method("registration.slow", "registration", Params, interrupted))},
+    )
+    with pytest.raises(KeyboardInterrupt, match="'registration.slow' \\(plugin 'slow'\\)"):
+        reg.run_method(reg.method("registration.slow"), {}, Params(), "reg")
