@@ -125,12 +125,12 @@ def cmd_register(args: argparse.Namespace, registry: Registry) -> int:
             method, {"moving": moving, "fixed": fixed}, params, "register"
         )
     prov = Provenance(
-        method.id,
-        method.plugin,
-        method.version,
-        params.model_dump(mode="json"),
-        seconds,
-        ["moving", "fixed"],
+        method=method.id,
+        plugin=method.plugin,
+        version=method.version,
+        params=params.model_dump(mode="json"),
+        seconds=seconds,
+        inputs=["moving", "fixed"],
     )
     meta = {"from": "template", "to": "patient"}
     scene = Scene(

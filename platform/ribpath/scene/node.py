@@ -5,30 +5,25 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from pydantic import BaseModel, ConfigDict, Field
+
 KINDS = ("image", "labelmap", "points", "mesh", "sweep", "transform", "path", "table", "figure")
 FRAMES = ("template", "patient", "probe", "image", "none")
 
 
-@dataclass
-class Provenance:
-    """Who made a node and how: enough to rerun it."""
+class Provenance(BaseModel):
+    """Who made a node and how: enough to rerun it (also the manifest's schema for it)."""
 
+    model_config = ConfigDict(extra="forbid")
     method: str = ""
     plugin: str = ""
     version: str = ""
-    params: dict[str, Any] = field(default_factory=dict)
+    params: dict[str, Any] = Field(default_factory=dict)
     seconds: float = 0.0
-    inputs: list[str] = field(default_factory=list)
+    inputs: list[str] = Field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "method": self.method,
-            "plugin": self.plugin,
-            "version": self.version,
-            "params": self.params,
-            "seconds": round(self.seconds, 6),
-            "inputs": list(self.inputs),
-        }
+        return {**self.model_dump(mode="json"), "seconds": round(self.seconds, 6)}
 
 
 @dataclass(eq=False)

@@ -35,16 +35,6 @@ class _FileRef(BaseModel):
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
 
 
-class _Provenance(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    method: str = ""
-    plugin: str = ""
-    version: str = ""
-    params: dict[str, Any] = Field(default_factory=dict)
-    seconds: float = 0.0
-    inputs: list[str] = Field(default_factory=list)
-
-
 class _ManifestNode(BaseModel):
     model_config = ConfigDict(extra="forbid")
     id: str = Field(pattern=NODE_ID.pattern)
@@ -54,7 +44,7 @@ class _ManifestNode(BaseModel):
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
     sidecars: dict[str, _FileRef] = Field(default_factory=dict)
     meta: dict[str, Any] = Field(default_factory=dict)
-    provenance: _Provenance = Field(default_factory=_Provenance)
+    provenance: Provenance = Field(default_factory=Provenance)
 
 
 class _Manifest(BaseModel):
@@ -289,7 +279,7 @@ class Scene:
             data=data,
             frame=entry.frame,
             meta=entry.meta,
-            provenance=Provenance(**entry.provenance.model_dump()),
+            provenance=entry.provenance,
             file=entry.file,
             sha256=entry.sha256,
             sidecars={r: s.model_dump() for r, s in entry.sidecars.items()},
