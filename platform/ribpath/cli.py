@@ -9,7 +9,7 @@ import sys
 import traceback
 from collections.abc import Callable
 from pathlib import Path as FsPath
-from typing import Any
+from typing import Any, NoReturn
 
 from rich.console import Console
 
@@ -19,6 +19,14 @@ from ribpath.registry import ENV_PLUGINS, Registry, params_schema, plugin_filter
 
 Handler = Callable[[argparse.Namespace, Registry], int]
 console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (the usage stays available through --help)."""
+
+    def error(self, message: str) -> NoReturn:
+        console.print(f"error: {self.prog}: {message} (see {self.prog} --help)", markup=False)
+        raise SystemExit(2)
 
 
 class Commands:
@@ -190,7 +198,7 @@ def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
 
 
 def build_parser(registry: Registry) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ribpath",
         description="Map an intercostal US scanning path from a CT template "
         "onto a patient by registering costal-cartilage point clouds.",
@@ -198,7 +206,7 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"ribpath {__version__}")
     parser.add_argument(
         "--plugins",
-        help=f"limit plugins: a,b loads only a and b; -c leaves c out (same as {ENV_PLUGINS})",
+        help=f"limit plugins: a,b loads only a and b; --plugins=-c leaves c out (as {ENV_PLUGINS})",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     groups: dict[str, Any] = {}

@@ -82,6 +82,7 @@ def test_register_any_two_point_files(tmp_path):
         (["run", "--template", "ct.nrrd", "-o", "x", "--until", "nowhere"], "--until 'nowhere'"),
         (["run", "--template", "ct.nrrd", "-o", "x", "--set", "bad"], "expected STEP.PARAM=VALUE"),
         (["report", "not-here", "-o", "r.html"], "not a scene folder"),
+        (["register", "a.txt"], "the following arguments are required"),
     ],
 )
 def test_bad_input_gives_one_line_and_nonzero_exit(tmp_path, args, message):
@@ -136,3 +137,61 @@ def test_validate_a_good_scene(tmp_path):
 def test_commands_without_their_plugin_say_so():
     out = ribpath("benchmark", "--templates", "1")
     assert out.returncode == 1 and "no plugin provides" in out.stderr
+
+
+def test_run_on_template_and_patient_scenes_with_a_swapped_method(tmp_path):
+    from ribpath.scene import Node, Scene, labelled_points
+
+    rng = np.random.default_rng(5)
+    pts = rng.normal(size=(400, 3)) * [50, 10, 70]
+    cloud = labelled_points(pts, np.zeros(400), {0: "sternum"})
+    Scene(
+        [
+            Node("cartilage_points", "points", cloud, "template"),
+            Node("gt_waypoints", "path", _path(pts[:3]), "template"),
+        ]
+    ).save(tmp_path / "t")
+    Scene(
+        [
+            Node("us_points", "points", cloud.copy(), "patient"),
+            Node("gt_waypoints", "path", _path(pts[:3] + 1), "patient"),
+        ]
+    ).save(tmp_path / "p")
+    (tmp_path / "p.toml").write_text('[[steps]]\nstage = "registration"\nmethod = "x.y"\n')
+    out = ribpath(
+        "run",
+        "--template",
+        str(tmp_path / "t"),
+        "--patient",
+        str(tmp_path / "p"),
+        "-o",
+        str(tmp_path / "o"),
+        "--pipeline",
+        str(tmp_path / "p.toml"),
+        "--registration",
+        "registration.icp",
+        "--set",
+        "registration.max_iterations=5",
+        "--json",
+        str(tmp_path / "s.json"),
+    )
+    assert out.returncode == 0, out.stderr
+    scene = Scene.load(tmp_path / "o" / "scene")
+    assert {"template_gt_waypoints", "gt_waypoints", "transform"} <= set(scene.ids)
+    assert scene.get("transform").provenance.params["max_iterations"] == 5
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["stages"]["registration"]["method"] == "registration.icp"
+    assert summary["path_error_mm"] is None  # no evaluation step in this pipeline
+
+
+def test_plugins_flag_leaves_a_plugin_out():
+    out = ribpath("--plugins=-ribpath_reg_icp", "plugins", "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["methods"] == []
+
+
+def _path(points):
+    from ribpath.scene import Path as WPath
+    from ribpath.scene import Waypoint
+
+    return WPath([Waypoint(f"W{i}", p) for i, p in enumerate(points)])
