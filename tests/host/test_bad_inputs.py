@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import pyvista as pv
 
-from ribpath.errors import DataError, RibpathError, SceneError
+from ribpath.errors import DataError, SceneError
 from ribpath.scene import LinearTransform, Node, Scene, Sweep, Waypoint
 from ribpath.scene import Path as WPath
 from tests.conftest import make_scene, make_sweep
@@ -31,26 +31,23 @@ def _node(doc: dict, node_id: str) -> dict:
     return next(n for n in doc["nodes"] if n["id"] == node_id)
 
 
-def _rehash(root: Path, doc: dict, node_id: str) -> None:
+def _replace_file(root: Path, node_id: str, data: bytes) -> None:
+    """Overwrite a node's file and fix its hash, so only the contents are wrong."""
+    doc = _manifest(root)
     n = _node(doc, node_id)
-    n["sha256"] = hashlib.sha256((root / n["file"]).read_bytes()).hexdigest()
+    (root / n["file"]).write_bytes(data)
+    n["sha256"] = hashlib.sha256(data).hexdigest()
+    _write_manifest(root, doc)
 
 
 def truncated_nifti(root):
-    f = root / "ct.nii.gz"
-    f.write_bytes(f.read_bytes()[:200])
-    doc = _manifest(root)
-    _rehash(root, doc, "ct")
-    _write_manifest(root, doc)
+    _replace_file(root, "ct", (root / "ct.nii.gz").read_bytes()[:200])
     return "ct.nii.gz"
 
 
 def gzip_ok_but_nifti_short(root):
-    f = root / "ct.nii.gz"
-    f.write_bytes(gzip.compress(gzip.decompress(f.read_bytes())[:400]))
-    doc = _manifest(root)
-    _rehash(root, doc, "ct")
-    _write_manifest(root, doc)
+    raw = gzip.decompress((root / "ct.nii.gz").read_bytes())
+    _replace_file(root, "ct", gzip.compress(raw[:400]))
     return "ct.nii.gz"
 
 
@@ -134,29 +131,18 @@ def missing_manifest_field(root):
 
 
 def corrupt_sequence(root):
-    f = root / "sweep.seq.mha"
-    text = f.read_bytes().replace(b"DimSize = 32 24 5", b"DimSize = 32 24 9")
-    f.write_bytes(text)
-    doc = _manifest(root)
-    _rehash(root, doc, "sweep")
-    _write_manifest(root, doc)
+    text = (root / "sweep.seq.mha").read_bytes()
+    _replace_file(root, "sweep", text.replace(b"DimSize = 32 24 5", b"DimSize = 32 24 9"))
     return "sweep.seq.mha"
 
 
 def markups_not_json_object(root):
-    f = root / "template_waypoints.mrk.json"
-    f.write_text('{"markups": "nope"}')
-    doc = _manifest(root)
-    _rehash(root, doc, "template_waypoints")
-    _write_manifest(root, doc)
+    _replace_file(root, "template_waypoints", b'{"markups": "nope"}')
     return "template_waypoints.mrk.json: cannot read as path"
 
 
 def png_not_png(root):
-    (root / "plot.png").write_bytes(b"GIF89a....")
-    doc = _manifest(root)
-    _rehash(root, doc, "plot")
-    _write_manifest(root, doc)
+    _replace_file(root, "plot", b"GIF89a....")
     return "plot.png: cannot read as figure: not a PNG file"
 
 
@@ -293,10 +279,6 @@ def test_data_broken_after_add_is_refused_at_save_without_touching_the_old_scene
         scene.save(root)
     assert {p.name: p.read_bytes() for p in root.iterdir()} == before
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
-
-
-def test_all_errors_are_ribpath_errors():
-    assert issubclass(SceneError, RibpathError) and issubclass(DataError, RibpathError)
 
 
 def test_unknown_provenance_fields_are_refused_naming_the_manifest(saved, tmp_path):

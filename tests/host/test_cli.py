@@ -5,15 +5,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ribpath.cli import main
 from ribpath.scene import Scene
-
-PEERS = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "peers"
 
 
 def ribpath(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -104,7 +101,7 @@ def test_bad_input_gives_one_line_and_nonzero_exit(tmp_path, args, message):
     assert message in lines[0]
 
 
-def test_run_with_a_ct_file_until_a_stage_writes_scene_and_report(tmp_path):
+def test_run_refuses_a_method_of_the_wrong_stage(tmp_path):
     import SimpleITK as sitk
 
     arr = np.full((20, 20, 20), -800, np.int16)

@@ -45,8 +45,6 @@ def test_plugin_sections_are_escaped_and_broken_ones_reported():
         raise RuntimeError("no luck")
 
     good = SimpleNamespace(ribpath_report_sections=ribpath_report_sections)
-    bad = SimpleNamespace(ribpath_report_sections=bad_sections)
-    bad.ribpath_report_sections = bad_sections
     reg = Registry(entry_points=False, plugins={"good": good})
     html = build_report(make_scene(), reg)
     assert "<script>" not in html and "&lt;script&gt;" in html and "&lt;b&gt;x" in html

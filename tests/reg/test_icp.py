@@ -59,7 +59,7 @@ def test_point_to_plane_with_robust_kernel_and_initial_transform(icp):
     reg, method = icp
     moving, fixed, truth = _pair(2)
     params = method.params(estimation="point_to_plane", robust_kernel="tukey", max_iterations=1)
-    initial = LinearTransform(truth @ np.diag([1.0, 1, 1, 1]))
+    initial = LinearTransform(truth)
     out, _ = reg.run_method(
         method, {"moving": moving, "fixed": fixed, "initial": initial}, params, "t"
     )

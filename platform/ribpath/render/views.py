@@ -103,7 +103,6 @@ def _add_path(plotter: pv.Plotter, name: str, path: Path) -> None:
         return
     safe = [w.safe is not False for w in path.waypoints]
     cloud = pv.PolyData(pts)
-    cloud.point_data["safe"] = np.array(safe, dtype=np.uint8)
     plotter.add_mesh(
         cloud.extract_points(np.array(safe)),
         color="#00a000",

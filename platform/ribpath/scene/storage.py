@@ -233,7 +233,9 @@ def _write_polydata(poly: pv.PolyData, path: FsPath) -> dict[str, FsPath]:
 
 
 def _read_polydata(path: FsPath, sidecars: dict[str, FsPath]) -> pv.PolyData:
-    if path.read_bytes()[:5] != b"<?xml" and b"<VTKFile" not in path.read_bytes()[:200]:
+    with open(path, "rb") as fh:
+        head = fh.read(200)
+    if b"<VTKFile" not in head:
         raise SceneError(f"{path.name}: not a VTK XML PolyData file")
     reader = vtk.vtkXMLPolyDataReader()
     reader.SetFileName(str(path))
