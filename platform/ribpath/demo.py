@@ -7,7 +7,7 @@ from pathlib import Path as FsPath
 from rich.console import Console
 
 from ribpath.inputs import import_scene
-from ribpath.pipeline import Runner, load_pipeline, run_summary
+from ribpath.pipeline import Runner, load_pipeline, run_source, run_summary
 from ribpath.registry import Registry
 from ribpath.render.report import write_report
 from ribpath.scene import Scene
@@ -17,10 +17,7 @@ TEMPLATE_SOURCE, PATIENT_SOURCE = "phantom.template", "phantom.patient"
 
 
 def _source(registry: Registry, method_id: str, seed: int, out: FsPath) -> Scene:
-    method = registry.method(method_id, stage="source")
-    params = registry.make_params(method, {"seed": seed}, method_id)
-    outputs, _ = registry.run_method(method, {}, params, method_id)
-    scene = Scene(outputs["nodes"])
+    scene = run_source(registry, method_id, {"seed": seed})
     scene.save(out)
     return scene
 

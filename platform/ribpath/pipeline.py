@@ -248,3 +248,25 @@ def run_summary(scene: Scene) -> dict[str, Any]:
             "nodes": scene.ids,
         }
     )
+
+
+def run_source(
+    registry: Registry, method_id: str, values: dict[str, Any], where: str | None = None
+) -> Scene:
+    """Run a ``source`` method (e.g. a phantom) and return its nodes as a scene with provenance."""
+    method = registry.method(method_id, stage="source")
+    params = registry.make_params(method, values, where or method_id)
+    out, seconds = registry.run_method(method, {}, params, where or method_id)
+    nodes = out.get("nodes")
+    if not isinstance(nodes, list) or not all(isinstance(n, Node) for n in nodes):
+        raise PipelineError(f"source '{method_id}' must return {{'nodes': [Node, ...]}}")
+    prov = Provenance(
+        method=method.id,
+        plugin=method.plugin,
+        version=method.version,
+        params=params.model_dump(mode="json"),
+        seconds=seconds,
+    )
+    for node in nodes:
+        node.provenance = prov
+    return Scene(nodes)

@@ -1,0 +1,123 @@
+"""Exact ground truth of a phantom: cartilage surfaces with anatomical coordinates, waypoints.
+
+Every surface point is made from (structure, fraction along, angle around) on a grid that is the
+same for every subject, so row ``i`` of one subject's surface corresponds to row ``i`` of any
+other's: registrations can be scored on the whole surface, not only at the waypoints.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyvista as pv
+
+from ribpath.scene import Path, Waypoint, labelled_points
+
+from .anatomy import ROI_RIBS, SIDES, Anatomy
+from .tubes import Tube
+
+# Surface grid per structure: samples along (by cartilage) and around.
+ALONG = {2: 40, 3: 50, 4: 60, 5: 75}
+AROUND = 36
+STERNUM_GRID = (120, 48)
+# Waypoints per intercostal space (paper, section V-D): 2, 3 and 4 between cartilages 2-3, 3-4, 4-5.
+SPACES = {(2, 3): 2, (3, 4): 3, (4, 5): 4}
+
+
+def surface_names() -> dict[int, str]:
+    names = {}
+    for i, (side, k) in enumerate((s, k) for s in SIDES for k in ROI_RIBS):
+        names[i + 1] = f"{side}{k}"
+    names[len(names) + 1] = "sternum"
+    return names
+
+
+def tube_grid(tube: Tube, along: int, around: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Surface points, fractions and angles on a regular (along x around) grid."""
+    f = (np.arange(along) + 0.5) / along
+    a = np.arange(around) * (2 * np.pi / around)
+    ff, aa = np.meshgrid(f, a, indexing="ij")
+    return tube.surface(ff.reshape(-1), aa.reshape(-1)), ff.reshape(-1), aa.reshape(-1)
+
+
+def grid_faces(along: int, around: int, offset: int) -> np.ndarray:
+    """Triangles of a tube grid (closed around, open along), as a VTK faces array."""
+    i, j = np.meshgrid(np.arange(along - 1), np.arange(around), indexing="ij")
+    a = offset + i * around + j
+    b = offset + i * around + (j + 1) % around
+    c, d = a + around, b + around
+    tri = np.concatenate([np.stack([a, b, d], -1), np.stack([a, d, c], -1)]).reshape(-1, 3)
+    return np.column_stack([np.full(len(tri), 3), tri]).reshape(-1)
+
+
+def _place(anatomy: Anatomy, points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    moved = anatomy.deformation.forward(points)
+    return moved @ pose[:3, :3].T + pose[:3, 3]
+
+
+def cartilage_surface(anatomy: Anatomy, pose: np.ndarray) -> pv.PolyData:
+    """Surfaces of cartilages 2-5 on both sides and the sternum, deformed and posed.
+
+    Point arrays: ``label`` (names L2..R5, sternum), ``fraction`` (0 at the sternal end of a
+    cartilage, 0 at the top of the sternum) and ``angle`` (radians around the cross-section).
+    """
+    names = surface_names()
+    pts, labels, fractions, angles, faces = [], [], [], [], []
+    offset = 0
+    for value, name in names.items():
+        if name == "sternum":
+            tube, (along, around) = anatomy.tubes["sternum"], STERNUM_GRID
+        else:
+            tube = anatomy.tubes[f"cartilage_{name}"]
+            along, around = ALONG[int(name[1:])], AROUND
+        p, f, a = tube_grid(tube, along, around)
+        pts.append(p)
+        labels.append(np.full(len(p), value))
+        fractions.append(f)
+        angles.append(a)
+        faces.append(grid_faces(along, around, offset))
+        offset += len(p)
+    poly = labelled_points(
+        _place(anatomy, np.concatenate(pts), pose), np.concatenate(labels), names
+    )
+    poly.faces = np.concatenate(faces)
+    poly.point_data["fraction"] = np.concatenate(fractions)
+    poly.point_data["angle"] = np.concatenate(angles)
+    return poly
+
+
+def waypoints(anatomy: Anatomy, pose: np.ndarray) -> Path:
+    """The 18 ground-truth waypoints: midpoints of corresponding centreline points of the two
+    cartilages bounding each space, at evenly spaced fractions from the sternal end."""
+    out = []
+    for side in SIDES:
+        for (upper, lower), n in SPACES.items():
+            a = anatomy.tubes[f"cartilage_{side}{upper}"]
+            b = anatomy.tubes[f"cartilage_{side}{lower}"]
+            f = np.arange(1, n + 1) / (n + 1)
+            ca, na = a.at(f)[:2]
+            cb, nb = b.at(f)[:2]
+            mid = _place(anatomy, (ca + cb) / 2, pose)
+            beam = -(na + nb)
+            beam = beam @ pose[:3, :3].T
+            beam /= np.linalg.norm(beam, axis=1, keepdims=True)
+            for j in range(n):
+                out.append(
+                    Waypoint(
+                        id=f"{side}{upper}{lower}-{j + 1}",
+                        position=mid[j],
+                        side=side,
+                        space=f"{upper}-{lower}",
+                        direction=beam[j],
+                        attrs={"fraction": float(f[j])},
+                    )
+                )
+    return Path(out)
+
+
+def tube_mesh(tube: Tube, step_mm: float = 2.0, around: int = 24) -> pv.PolyData:
+    """A triangle mesh of one tube (for renders)."""
+    along = max(2, int(tube.length / step_mm))
+    p, _, _ = tube_grid(tube, along, around)
+    poly = pv.PolyData(p)
+    poly.faces = grid_faces(along, around, 0)
+    return poly
