@@ -114,10 +114,11 @@ def waypoints(anatomy: Anatomy, pose: np.ndarray) -> Path:
     return Path(out)
 
 
-def tube_mesh(tube: Tube, step_mm: float = 2.0, around: int = 24) -> pv.PolyData:
-    """A triangle mesh of one tube (for renders)."""
-    along = max(2, int(tube.length / step_mm))
-    p, _, _ = tube_grid(tube, along, around)
-    poly = pv.PolyData(p)
-    poly.faces = grid_faces(along, around, 0)
-    return poly
+def structure_meshes(anatomy: Anatomy, pose: np.ndarray, step_mm: float = 2.0) -> dict:
+    """Triangle meshes of every tube (bones and cartilages), deformed and posed, for renders."""
+    out = {}
+    for name, tube in anatomy.tubes.items():
+        along, around = max(2, int(tube.length / step_mm)), 24
+        p, _, _ = tube_grid(tube, along, around)
+        out[name] = pv.PolyData(_place(anatomy, p, pose), grid_faces(along, around, 0))
+    return out

@@ -184,7 +184,8 @@ def test_run_on_template_and_patient_scenes_with_a_swapped_method(tmp_path):
 def test_plugins_flag_leaves_a_plugin_out():
     out = ribpath("--plugins=-ribpath_reg_icp", "plugins", "--json")
     assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout)["methods"] == []
+    plugins = {m["plugin"] for m in json.loads(out.stdout)["methods"]}
+    assert plugins and "ribpath_reg_icp" not in plugins
 
 
 def _path(points):

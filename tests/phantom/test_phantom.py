@@ -5,9 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import SimpleITK as sitk
-from ribpath_phantom import make_anatomy
-from ribpath_phantom.anatomy import RIBS, SIDES
-from ribpath_phantom.truth import cartilage_surface, tube_grid, waypoints
 from scipy import ndimage
 
 from ribpath.errors import ParamsError
@@ -15,6 +12,9 @@ from ribpath.geometry import kabsch
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import label_names
+from ribpath_phantom import make_anatomy
+from ribpath_phantom.anatomy import RIBS, SIDES
+from ribpath_phantom.truth import cartilage_surface, tube_grid, waypoints
 
 TISSUE_HU = {  # literature ranges the medians must fall in
     "lung": (-850, -700),
