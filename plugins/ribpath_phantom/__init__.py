@@ -22,6 +22,7 @@ from ribpath.scene import Node
 
 from .anatomy import Anatomy, SmoothField, body_to_robot, label_names, sample_subject
 from .ct import render_ct
+from .sweep import simulate_sweep
 from .truth import cartilage_surface, waypoints
 
 console = Console(stderr=True)
@@ -56,6 +57,15 @@ class PatientParams(PhantomParams):
     tilt_deg: float = Field(15.0, ge=0, le=45, description="pose: tilt about x and y up to (deg)")
     yaw_deg: float = Field(15.0, ge=0, le=180, description="pose: turn about the vertical (deg)")
     ct: bool = Field(False, description="also write the patient's CT (for debugging)")
+    frames: int = Field(2400, ge=0, le=20_000, description="sweep frames at 30 fps (0: no sweep)")
+    pressure_mm: float = Field(
+        1.5, ge=0, le=5, description="probe pressed into the skin by up to this much (mm)"
+    )
+    temporal_offset_ms: float = Field(
+        0.0, ge=-200, le=200, description="tracking lags the images by this much (ms)"
+    )
+    tracking_noise_mm: float = Field(0.2, ge=0, le=5, description="tracking noise SD (mm)")
+    tracking_noise_deg: float = Field(0.1, ge=0, le=5, description="tracking noise SD (deg)")
 
 
 def make_anatomy(seed: int, variation: float = 1.0, deformation_mm: float = 3.0) -> Anatomy:
@@ -98,9 +108,28 @@ def run_template(inputs: Mapping[str, Any], p: PhantomParams) -> dict[str, Any]:
 
 
 def run_patient(inputs: Mapping[str, Any], p: PatientParams) -> dict[str, Any]:
-    """A patient in the robot frame at a random rigid pose, with its ground truth."""
+    """A patient in the robot frame at a random rigid pose, with its ground truth and sweep."""
     pose = body_to_robot(np.random.default_rng([p.seed, 1]), p.tilt_deg, p.yaw_deg)
-    return {"nodes": _nodes(p, "patient", pose, p.ct, "patient_")}
+    nodes = _nodes(p, "patient", pose, p.ct, "patient_")
+    if p.frames:
+        rng = np.random.default_rng([p.seed, 3])
+        anatomy = make_anatomy(p.seed, p.variation, p.deformation_mm)
+        sim = simulate_sweep(
+            anatomy,
+            pose,
+            p.frames,
+            rng,
+            pressure_mm=rng.uniform(0, p.pressure_mm),
+            temporal_offset_s=p.temporal_offset_ms / 1000,
+            noise_mm=p.tracking_noise_mm,
+            noise_deg=p.tracking_noise_deg,
+        )
+        nodes += [
+            Node("sweep", "sweep", sim.sweep, "patient"),
+            Node("gt_sweep_masks", "sweep", sim.masks, "patient"),
+            Node("gt_sweep_classes", "table", sim.classes),
+        ]
+    return {"nodes": nodes}
 
 
 @hookimpl
@@ -130,6 +159,8 @@ def _command(method_id: str):
         values: dict[str, Any] = {"seed": args.seed}
         if getattr(args, "spacing", None):
             values["spacing_mm"] = args.spacing
+        if getattr(args, "frames", None) is not None:
+            values["frames"] = args.frames
         for item in args.set:
             key, sep, value = item.partition("=")
             if not sep:
@@ -154,4 +185,6 @@ def ribpath_cli(commands: Any) -> None:
         p.add_argument("--seed", type=int, default=0, help="subject seed")
         p.add_argument("-o", "--output", required=True, help="output scene folder")
         p.add_argument("--spacing", help="CT spacing in mm: one number or x,y,z")
+        if what == "patient":
+            p.add_argument("--frames", type=int, help="sweep frames (default 2400; 0: none)")
         p.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE")

@@ -398,24 +398,52 @@ class Anatomy:
         muscle = muscle * (1 - 0.7 * np.exp(-((x / 20.0) ** 2)) * (cos_psi < 0))
         out = np.full(x.shape, AIR, np.uint8)
         edge = self.wall_mm + muscle
-        out[delta < edge + s.fat_mm + self.skin_mm] = SKIN
-        out[delta < edge + s.fat_mm] = FAT
+        fat = s.fat_mm * (0.7 + 0.3 * cos_psi)  # thinnest over the anterior chest wall
+        out[delta < edge + fat + self.skin_mm] = SKIN
+        out[delta < edge + fat] = FAT
         out[delta < edge] = MUSCLE
         inside = delta < -self.pleura_mm
-        above = z > self.diaphragm(x, y)
+        dome = self.diaphragm(x, y)
+        above = z > dome
         heart = (
             np.sum(((np.stack([x, y, z], -1) - self.heart_centre) / self.heart_axes) ** 2, -1) < 1
         )
-        mediastinum = (np.abs(x) < 22 * s.scale) | (above & heart)
+        # narrow behind the sternum (the lungs' anterior margins nearly meet), wider behind
+        mediastinum = (np.abs(x) < 10 * s.scale + 0.35 * (y + b)) | (above & heart)
         lung = inside & above & (z < self.apex_z) & ~mediastinum
         out[inside] = SOFT
         out[lung] = LUNG
         out[inside & above & heart] = HEART
-        liver = (
-            inside & ~above & (x < 0.25 * self.a_max) & (z > self.diaphragm(x, y) - 160 * s.scale)
-        )
+        liver = inside & ~above & (x < 0.25 * self.a_max) & (z > dome - 160 * s.scale)
         out[liver] = LIVER
         return out
+
+    def labels_at(self, points: np.ndarray) -> np.ndarray:
+        """Full labels (tissue, bone, cartilage) at undeformed body-frame points (N x 3)."""
+        pts = np.asarray(points, float)
+        out = self.soft_labels(pts[:, 0], pts[:, 1], pts[:, 2])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        for tube in self.paint_order():
+            box_lo, box_hi = tube.chunk_boxes()
+            hit = np.all((box_hi >= lo) & (box_lo <= hi), axis=1)
+            if not hit.any():
+                continue
+            a = np.maximum(box_lo[hit].min(axis=0), lo)
+            b = np.minimum(box_hi[hit].max(axis=0), hi)
+            idx = np.flatnonzero(np.all((pts >= a) & (pts <= b), axis=1))
+            if len(idx):
+                e, _, _ = tube.locate(pts[idx])
+                out[idx[e <= 0]] = tube.label
+        return out
+
+    def skin_y(self, x: np.ndarray, z: np.ndarray, step: float = 0.1) -> np.ndarray:
+        """Anterior skin surface: the y where the body begins at undeformed (x, z)."""
+        lo, _ = self.extent()
+        ys = np.arange(lo[1], 0.0, step)
+        xx = np.broadcast_to(np.asarray(x, float)[:, None], (len(x), len(ys)))
+        zz = np.broadcast_to(np.asarray(z, float)[:, None], (len(x), len(ys)))
+        inside = self.soft_labels(xx, np.broadcast_to(ys, xx.shape), zz) != AIR
+        return ys[np.argmax(inside, axis=1)] - step / 2
 
     def tissue_hu(self) -> np.ndarray:
         """HU of each tissue label (index = label), bone and cartilage excluded."""

@@ -44,6 +44,7 @@ class Tube:
     cortical_mm: float = 0.0
     foci: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # x, y, z, radius
     _tree: cKDTree | None = field(default=None, repr=False)
+    _boxes: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     @classmethod
     def sweep(
@@ -126,7 +127,8 @@ class Tube:
         the fraction along and the angle around, for each point; +inf where far away."""
         pts = np.asarray(points, float)
         bound = self.max_radius + 3.0
-        dist, idx = self.tree().query(pts, distance_upper_bound=bound)
+        workers = -1 if len(pts) > 200_000 else 1
+        dist, idx = self.tree().query(pts, distance_upper_bound=bound, workers=workers)
         signed = np.full(len(pts), np.inf)
         fraction = np.zeros(len(pts))
         angle = np.zeros(len(pts))
@@ -144,11 +146,13 @@ class Tube:
         radial = np.hypot(u, v)
         to_boundary = np.where(rho > 1e-9, radial / np.maximum(rho, 1e-9), np.minimum(a, b))
         e = (rho - 1.0) * to_boundary
-        step = np.linalg.norm(self.centre[1] - self.centre[0]) if len(self.centre) > 1 else 1.0
-        beyond = ((i == 0) & (along < -0.5 * step)) | (
-            (i == len(self.centre) - 1) & (along > 0.5 * step)
+        # the flat end caps: signed distance to the planes through the first and last samples
+        half = (
+            0.5 * np.linalg.norm(self.centre[1] - self.centre[0]) if len(self.centre) > 1 else 0.5
         )
-        e = np.where(beyond, np.maximum(e, np.abs(along) - 0.5 * step), e)
+        s_i = self.arclength[i]
+        e = np.maximum(e, -(s_i + along + half))
+        e = np.maximum(e, -(self.length - s_i - along + half))
         signed[near] = e
         fraction[near] = self.arclength[i] / max(self.length, 1e-9)
         angle[near] = np.arctan2(v / b, u / a)
@@ -157,6 +161,13 @@ class Tube:
     def bounds(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
         r = self.max_radius + margin
         return self.centre.min(axis=0) - r, self.centre.max(axis=0) + r
+
+    def chunk_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """``chunks()`` as two (K, 3) arrays, computed once."""
+        if self._boxes is None:
+            boxes = self.chunks()
+            self._boxes = (np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]))
+        return self._boxes
 
     def chunks(self, size: int = 40) -> list[tuple[np.ndarray, np.ndarray]]:
         """Bounding boxes (lower, upper) of consecutive runs of ``size`` samples."""

@@ -121,8 +121,9 @@ def test_same_seed_same_bytes_and_different_seeds_different_anatomy(registry, tm
 
 
 def test_patient_is_the_same_person_at_a_rigid_pose(registry):
-    patient = run_source(registry, "phantom.patient", {"seed": 7})
-    same = run_source(registry, "phantom.patient", {"seed": 7, "tilt_deg": 0, "yaw_deg": 0})
+    patient = run_source(registry, "phantom.patient", {"seed": 7, "frames": 0})
+    flat_pose = {"seed": 7, "tilt_deg": 0, "yaw_deg": 0, "frames": 0}
+    same = run_source(registry, "phantom.patient", flat_pose)
     body = cartilage_surface(make_anatomy(7), np.eye(4)).points
     posed = patient.get("gt_cartilage_surface").data.points
     fit = kabsch(body, posed)

@@ -1,0 +1,179 @@
+"""The robot's scan: probe geometry, line scans over the anterior chest, poses and tracking.
+
+The probe is held normal to the skin and moved along lines at constant speed: lateral lines
+across the cartilages of ribs 2-5 (image plane sagittal, so cartilages appear in cross-section)
+and cranio-caudal lines beside the sternum (image plane transverse). Robot poses are sampled at
+100 Hz, images at 30 fps; a frame's recorded pose is the robot pose interpolated at the image
+timestamp (plus an optional temporal offset and tracking noise) times the image-to-probe
+calibration, as a tracked ultrasound system records it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.spatial.transform import Rotation, Slerp
+
+from .anatomy import Anatomy
+
+ROBOT_HZ, IMAGE_FPS = 100.0, 30.0
+
+
+@dataclass(frozen=True)
+class Probe:
+    """A linear probe like a 12L3, imaged at the size the segmentation network takes."""
+
+    width_px: int = 320
+    height_px: int = 240
+    aperture_mm: float = 38.4
+    depth_mm: float = 35.0
+    frequency_mhz: float = 7.5
+    focus_mm: float = 20.0
+    scanlines: int = 160  # traced lines; pixel columns between them are interpolated
+
+    @property
+    def spacing(self) -> tuple[float, float]:
+        return self.aperture_mm / self.width_px, self.depth_mm / self.height_px
+
+    def image_to_probe(self) -> np.ndarray:
+        """Image mm (from the first pixel's centre; x columns, y rows) to the probe frame
+        (origin at the centre of the transducer face, x along the aperture, z the beam)."""
+        sx, sy = self.spacing
+        m = np.eye(4)
+        m[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+        m[:3, 3] = [-self.aperture_mm / 2 + sx / 2, 0.0, sy / 2]
+        return m
+
+
+@dataclass(frozen=True)
+class Line:
+    """One line scan in undeformed body coordinates (x, z); ``plane`` names the image plane."""
+
+    start: tuple[float, float]
+    end: tuple[float, float]
+    plane: str  # "sagittal" (aperture along z) or "transverse" (aperture along x)
+
+    @property
+    def length(self) -> float:
+        return float(np.hypot(self.end[0] - self.start[0], self.end[1] - self.start[1]))
+
+
+def scan_lines(anatomy: Anatomy) -> list[Line]:
+    """Lateral lines across the intercostal levels of cartilages 2-5 and cranio-caudal lines
+    beside the sternum, reaching ribs 1 and 6."""
+    z = anatomy.sternal_z
+    reach = max(
+        abs(anatomy.tubes[f"cartilage_{s}{k}"].centre[-1, 0]) for s in "LR" for k in (2, 3, 4, 5)
+    )
+    x = reach + 25.0
+    lines = [
+        Line((-x, (z[k] + z[k + 1]) / 2), (x, (z[k] + z[k + 1]) / 2), "sagittal") for k in (2, 3, 4)
+    ]
+    side = anatomy.sternum_half_width(z[3]) + 28.0
+    for sx in (side, -side):
+        lines.append(Line((sx, z[1] + 10.0), (sx, z[6] - 10.0), "transverse"))
+    return lines
+
+
+def _skin_frames(anatomy: Anatomy, xz: np.ndarray, plane: str) -> tuple[np.ndarray, np.ndarray]:
+    """Skin points (deformed body frame) and probe rotations (columns: aperture, elevation,
+    beam) at undeformed (x, z) samples along a line."""
+    h = 4.0
+    offsets = np.array([[0, 0], [h, 0], [-h, 0], [0, h], [0, -h]])
+    q = (xz[:, None, :] + offsets[None]).reshape(-1, 2)
+    y = anatomy.skin_y(q[:, 0], q[:, 1])
+    pts = anatomy.deformation.forward(np.column_stack([q[:, 0], y, q[:, 1]])).reshape(-1, 5, 3)
+    tx, tz = pts[:, 1] - pts[:, 2], pts[:, 3] - pts[:, 4]
+    tx = gaussian_filter1d(tx, 15, axis=0, mode="nearest")
+    tz = gaussian_filter1d(tz, 15, axis=0, mode="nearest")
+    outward = np.cross(tz, tx)
+    outward *= np.where(outward[:, 1:2] > 0, -1.0, 1.0)  # anterior is -y
+    beam = -outward / np.linalg.norm(outward, axis=1, keepdims=True)
+    along = tz if plane == "sagittal" else tx
+    aperture = along - np.sum(along * beam, axis=1, keepdims=True) * beam
+    aperture /= np.linalg.norm(aperture, axis=1, keepdims=True)
+    elevation = np.cross(beam, aperture)
+    return pts[:, 0], np.stack([aperture, elevation, beam], axis=-1)
+
+
+@dataclass(frozen=True)
+class Acquisition:
+    """Poses of one sweep: true image poses (body frame, for imaging) and the recording."""
+
+    image_to_body: np.ndarray  # (N, 4, 4) true pose of each image, deformed body frame
+    image_to_reference: np.ndarray  # (N, 4, 4) recorded (tracked) pose, robot frame
+    timestamps: np.ndarray  # (N,) s
+    robot_times: np.ndarray  # (M,) s
+    probe_to_reference: np.ndarray  # (M, 4, 4) robot poses
+    line_index: np.ndarray  # (N,) which line each frame belongs to
+    speed_mm_s: float
+
+
+def acquire(
+    anatomy: Anatomy,
+    pose: np.ndarray,
+    probe: Probe,
+    frames: int,
+    rng: np.random.Generator,
+    pressure_mm: float = 0.0,
+    temporal_offset_s: float = 0.0,
+    noise_mm: float = 0.0,
+    noise_deg: float = 0.0,
+) -> Acquisition:
+    """Plan the lines, move the probe along them, and record what the tracker reports."""
+    lines = scan_lines(anatomy)
+    total = sum(line.length for line in lines)
+    speed = total / (frames / IMAGE_FPS)
+    counts = np.diff(np.round(np.cumsum([0] + [ln.length for ln in lines]) / total * frames))
+    i2p = probe.image_to_probe()
+    true_poses, rec, stamps, r_times, r_poses, which = [], [], [], [], [], []
+    t0 = 0.0
+    for j, (line, n) in enumerate(zip(lines, counts.astype(int), strict=True)):
+        duration = line.length / speed
+        rt = np.arange(0.0, duration + 1.5 / ROBOT_HZ, 1.0 / ROBOT_HZ)
+        s = np.clip(rt / duration, 0, 1)
+        xz = np.asarray(line.start) + s[:, None] * (np.asarray(line.end) - np.asarray(line.start))
+        skin, rot = _skin_frames(anatomy, xz, line.plane)
+        probe_body = np.tile(np.eye(4), (len(rt), 1, 1))
+        probe_body[:, :3, :3] = rot
+        probe_body[:, :3, 3] = skin + pressure_mm * rot[:, :, 2]
+        robot = pose @ probe_body
+        it = (np.arange(n) + 0.5) / IMAGE_FPS
+        true_poses.append(_interpolate(rt, probe_body, it) @ i2p)
+        rec.append(_interpolate(rt, robot, np.clip(it + temporal_offset_s, 0, rt[-1])) @ i2p)
+        stamps.append(t0 + it)
+        r_times.append(t0 + rt)
+        r_poses.append(robot)
+        which.append(np.full(n, j))
+        t0 += rt[-1] + 2.0  # the robot takes 2 s to move to the next line
+    recorded = np.concatenate(rec)
+    if noise_mm or noise_deg:
+        recorded = _jitter(recorded, rng, noise_mm, noise_deg)
+    return Acquisition(
+        np.concatenate(true_poses),
+        recorded,
+        np.concatenate(stamps),
+        np.concatenate(r_times),
+        np.concatenate(r_poses),
+        np.concatenate(which),
+        float(speed),
+    )
+
+
+def _interpolate(times: np.ndarray, poses: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Poses at ``at``: positions linearly, rotations by SLERP."""
+    out = np.tile(np.eye(4), (len(at), 1, 1))
+    out[:, :3, :3] = Slerp(times, Rotation.from_matrix(poses[:, :3, :3]))(at).as_matrix()
+    for i in range(3):
+        out[:, i, 3] = np.interp(at, times, poses[:, i, 3])
+    return out
+
+
+def _jitter(poses: np.ndarray, rng: np.random.Generator, mm: float, deg: float) -> np.ndarray:
+    out = poses.copy()
+    turn = Rotation.from_rotvec(np.radians(deg) * rng.normal(size=(len(poses), 3)))
+    out[:, :3, :3] = turn.as_matrix() @ poses[:, :3, :3]
+    out[:, :3, 3] += rng.normal(0, mm, size=(len(poses), 3))
+    return out

@@ -1,0 +1,71 @@
+"""A simulated robotic sweep: acquisition, B-mode frames, masks and classes, as scene data."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ribpath.scene import Sweep
+
+from .anatomy import Anatomy
+from .bmode import CLASSES, MASK_VALUES, Settings, bmode, label_frames, masks_and_classes
+from .scan import Acquisition, Probe, acquire
+
+BATCH = 32
+
+
+@dataclass(frozen=True)
+class SimulatedSweep:
+    sweep: Sweep
+    masks: Sweep
+    classes: dict
+    acquisition: Acquisition
+
+
+def simulate_sweep(
+    anatomy: Anatomy,
+    pose: np.ndarray,
+    frames: int,
+    rng: np.random.Generator,
+    pressure_mm: float = 0.0,
+    temporal_offset_s: float = 0.0,
+    noise_mm: float = 0.0,
+    noise_deg: float = 0.0,
+    probe: Probe | None = None,
+) -> SimulatedSweep:
+    """Scan ``anatomy`` (posed by ``pose`` in the robot frame) with ``frames`` frames."""
+    probe = probe or Probe()
+    acq = acquire(
+        anatomy, pose, probe, frames, rng, pressure_mm, temporal_offset_s, noise_mm, noise_deg
+    )
+    settings = Settings.sample(rng)
+    n = len(acq.timestamps)
+    images = np.empty((n, probe.height_px, probe.width_px), np.uint8)
+    masks = np.empty_like(images)
+    classes = np.empty(n, np.int64)
+    for start in range(0, n, BATCH):
+        part = slice(start, min(n, start + BATCH))
+        labels = label_frames(anatomy, probe, acq.image_to_body[part])
+        images[part] = bmode(labels, probe, settings, rng)
+        masks[part], classes[part] = masks_and_classes(labels, probe)
+    i2p = " ".join(repr(float(v)) for v in probe.image_to_probe().ravel())
+    meta = {
+        "ImageToProbeTransform": i2p,
+        "ribpath_Probe": f"linear {probe.aperture_mm} mm, {probe.frequency_mhz} MHz, "
+        f"depth {probe.depth_mm} mm",
+        "ribpath_TemporalOffset": repr(float(temporal_offset_s)),
+        "ribpath_SpeedMmPerS": f"{acq.speed_mm_s:.3f}",
+    }
+    sweep = Sweep(images, acq.image_to_reference, acq.timestamps, probe.spacing, meta)
+    mask_meta = {"ribpath_MaskValues": " ".join(f"{k}={v}" for k, v in MASK_VALUES.items())}
+    mask_sweep = Sweep(masks, acq.image_to_reference, acq.timestamps, probe.spacing, mask_meta)
+    names = [CLASSES[c] for c in classes]
+    table = {
+        "classes": list(CLASSES),
+        "frame_class": names,
+        "counts": {c: names.count(c) for c in CLASSES},
+        "mask_values": MASK_VALUES,
+        "settings": {k: float(v) for k, v in vars(settings).items()},
+    }
+    return SimulatedSweep(sweep, mask_sweep, table, acq)

@@ -1,0 +1,141 @@
+"""The simulated sweep: physics a sonographer would recognise, exact masks, PLUS-style poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ribpath.pipeline import run_source
+from ribpath.registry import Registry
+from ribpath.scene import Scene
+from ribpath_phantom import make_anatomy
+from ribpath_phantom.bmode import CLASSES
+from ribpath_phantom.scan import Probe
+
+PAPER = {"cartilage": 1042, "rib": 280, "sternum": 191, "transition": 574, "background": 107}
+SEED = 21
+
+
+@pytest.fixture(scope="module")
+def patient():
+    values = {"seed": SEED, "frames": 300, "tracking_noise_mm": 0, "tracking_noise_deg": 0}
+    return run_source(Registry(only={"ribpath_phantom"}), "phantom.patient", values)
+
+
+def _db(frames: np.ndarray, dynamic_range: float) -> np.ndarray:
+    return frames.astype(float) / 255.0 * dynamic_range
+
+
+def test_sweep_is_a_tracked_sequence_with_masks_on_the_same_poses(patient, tmp_path):
+    sweep, masks = patient.get("sweep").data, patient.get("gt_sweep_masks").data
+    assert sweep.frames.shape == (300, 240, 320)
+    assert sweep.spacing == pytest.approx(Probe().spacing)
+    assert np.array_equal(sweep.image_to_reference, masks.image_to_reference)
+    assert np.all(np.diff(sweep.timestamps) > 0)
+    assert set(np.unique(masks.frames)) <= {0, 1, 2, 3}
+    i2p = np.array(sweep.meta["ImageToProbeTransform"].split(), float).reshape(4, 4)
+    assert np.allclose(i2p[:3, :3] @ i2p[:3, :3].T, np.eye(3))
+    patient.save(tmp_path / "p")
+    back = Scene.load(tmp_path / "p").get("sweep").data
+    assert np.array_equal(back.frames, sweep.frames)
+    assert np.allclose(back.image_to_reference, sweep.image_to_reference)
+
+
+def test_class_mix_is_close_to_the_papers(patient):
+    counts = patient.get("gt_sweep_classes").data["counts"]
+    total, paper_total = sum(counts.values()), sum(PAPER.values())
+    for name in CLASSES:
+        ours, theirs = counts[name] / total, PAPER[name] / paper_total
+        assert theirs / 2.5 <= ours <= theirs * 2.5, (name, counts)
+
+
+def test_rib_casts_an_acoustic_shadow(patient):
+    sweep, masks = patient.get("sweep").data, patient.get("gt_sweep_masks").data
+    table = patient.get("gt_sweep_classes").data
+    dr = table["settings"]["dynamic_range_db"]
+    sy = sweep.spacing[1]
+    under, open_ = [], []
+    for i, name in enumerate(table["frame_class"]):
+        m = masks.frames[i]
+        rib_cols = np.flatnonzero((m == 2).any(axis=0))
+        if name != "rib" or len(rib_cols) < 40:
+            continue
+        bottom = max(np.flatnonzero((m == 2).any(axis=1)))
+        rows = slice(bottom + int(2 / sy), min(240, bottom + int(8 / sy)))
+        free = np.flatnonzero(~(m > 0).any(axis=0))
+        if len(free) < 20:
+            continue
+        img = _db(sweep.frames[i], dr)
+        under.append(img[rows][:, rib_cols].mean())
+        open_.append(img[rows][:, free].mean())
+    assert len(under) >= 5
+    assert np.mean(open_) - np.mean(under) >= 10.0
+
+
+def _bright_line(column_db: np.ndarray, rows: slice, floor: float) -> bool:
+    return bool(column_db[rows].max() >= floor + 12.0)
+
+
+def test_pleural_line_shows_under_cartilage_not_under_rib(patient):
+    sweep, masks = patient.get("sweep").data, patient.get("gt_sweep_masks").data
+    table = patient.get("gt_sweep_classes").data
+    dr, sy = table["settings"]["dynamic_range_db"], sweep.spacing[1]
+    seen_cart, seen_rib = [], []
+    for i, name in enumerate(table["frame_class"]):
+        m, img = masks.frames[i], _db(sweep.frames[i], dr)
+        floor = np.median(img)
+        if name == "cartilage":
+            cols = np.flatnonzero((m == 1).sum(axis=0) > int(6 / sy))
+            if len(cols) < 10:
+                continue
+            profile = img[:, cols].mean(axis=1)
+            bottom = int(np.median([np.flatnonzero(m[:, c] == 1).max() for c in cols]))
+            window = slice(bottom - 3, bottom + int(6 / sy))
+            seen_cart.append(_bright_line(profile, window, floor))
+        elif name == "rib":
+            cols = np.flatnonzero((m == 2).any(axis=0))
+            if len(cols) < 40:
+                continue
+            profile = img[:, cols].mean(axis=1)
+            bottom = max(np.flatnonzero((m == 2).any(axis=1)))
+            window = slice(bottom + int(2 / sy), min(240, bottom + int(15 / sy)))
+            seen_rib.append(_bright_line(profile, window, floor))
+    assert len(seen_cart) >= 10 and len(seen_rib) >= 5
+    assert np.mean(seen_cart) >= 0.9
+    assert np.mean(seen_rib) <= 0.1
+
+
+def test_mask_edges_map_onto_the_true_surfaces(patient):
+    """Top edges of cartilage and bone masks, through ImageToReference, lie on the anatomy.
+
+    Where a cartilage enters the sternum, its visible top edge is the sternum's lower face, so
+    each edge is scored against the nearest cartilage or bone surface.
+    """
+    masks = patient.get("gt_sweep_masks").data
+    pose = np.array(patient.get("gt_anatomy").data["pose"])
+    anatomy = make_anatomy(SEED)
+    tubes = [t for n, t in anatomy.tubes.items() if n != "spine"]
+    worst = {"cartilage": 0.0, "bone": 0.0}
+    for i in range(0, masks.n_frames, 7):
+        m = masks.frames[i]
+        for kind, values in (("cartilage", (1,)), ("bone", (2, 3))):
+            hit = np.isin(m, values)
+            cols = np.flatnonzero(hit.any(axis=0))
+            if not len(cols):
+                continue
+            rows = np.argmax(hit[:, cols], axis=0)
+            world = masks.pixel_to_reference(i, rows.astype(float), cols.astype(float))
+            body = (world - pose[:3, 3]) @ pose[:3, :3]
+            undeformed = anatomy.deformation.inverse(body)
+            dist = np.min([np.abs(t.locate(undeformed)[0]) for t in tubes], axis=0)
+            worst[kind] = max(worst[kind], float(dist.max()))
+    assert worst["cartilage"] <= 0.5 and worst["bone"] <= 0.5, worst
+
+
+def test_same_seed_same_frames():
+    reg = Registry(only={"ribpath_phantom"})
+    values = {"seed": 3, "frames": 20}
+    a = run_source(reg, "phantom.patient", values).get("sweep").data
+    b = run_source(reg, "phantom.patient", values).get("sweep").data
+    assert np.array_equal(a.frames, b.frames)
+    assert np.array_equal(a.image_to_reference, b.image_to_reference)
