@@ -116,6 +116,82 @@ def phantom() -> None:
     plotter.close()
 
 
+def simulator() -> None:
+    """Simulated frames of each class next to their masks, and the sweep over the rib cage."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import pyvista as pv
+
+    from ribpath.pipeline import run_source
+    from ribpath.registry import Registry
+    from ribpath_phantom import make_anatomy
+    from ribpath_phantom.bmode import CLASSES
+    from ribpath_phantom.truth import structure_meshes
+
+    images = HERE / "images"
+    seed = 2
+    scene = run_source(
+        Registry(only={"ribpath_phantom"}), "phantom.patient", {"seed": seed, "frames": 600}
+    )
+    sweep, masks = scene.get("sweep").data, scene.get("gt_sweep_masks").data
+    table = scene.get("gt_sweep_classes").data
+    classes = np.array([CLASSES.index(c) for c in table["frame_class"]])
+    sx, sy = sweep.spacing
+    extent = (0, sweep.frames.shape[2] * sx, sweep.frames.shape[1] * sy, 0)
+    picks = {name: np.flatnonzero(classes == i) for i, name in enumerate(CLASSES)}
+    fig, axes = plt.subplots(3, 5, figsize=(20, 10.5))
+    for col, name in enumerate(CLASSES):
+        idx = picks[name]
+        for row, frac in enumerate((0.3, 0.7)):
+            ax = axes[row, col]
+            if not len(idx):
+                ax.axis("off")
+                continue
+            i = idx[int(frac * (len(idx) - 1))]
+            ax.imshow(sweep.frames[i], cmap="gray", vmin=0, vmax=255, extent=extent)
+            ax.set_title(f"{name} (frame {i})")
+            ax.set_xlabel("mm")
+            if row == 1:
+                m = np.ma.masked_equal(masks.frames[i], 0)
+                axes[2, col].imshow(sweep.frames[i], cmap="gray", vmin=0, vmax=255, extent=extent)
+                axes[2, col].imshow(m, cmap="autumn", alpha=0.55, vmin=1, vmax=3, extent=extent)
+                axes[2, col].set_title(f"frame {i}: mask (cartilage, rib, sternum)")
+    fig.suptitle(
+        f"phantom.patient seed {seed}: simulated 7.5 MHz linear-probe frames, 38.4 x 35 mm, "
+        f"by class; bottom: ground-truth masks; counts {table['counts']}"
+    )
+    fig.tight_layout()
+    fig.savefig(images / "simulator-classes.png", dpi=70)
+    plt.close(fig)
+
+    pose = np.array(scene.get("gt_anatomy").data["pose"])
+    plotter = pv.Plotter(off_screen=True, window_size=[1000, 800])
+    plotter.set_background("white")
+    for name, mesh in structure_meshes(make_anatomy(seed), pose).items():
+        if name != "spine":
+            colour = "#3b7dd8" if name.startswith("cartilage") else "#e8dcc4"
+            plotter.add_mesh(mesh, color=colour, smooth_shading=True)
+    w, h = sweep.frames.shape[2] * sx, sweep.frames.shape[1] * sy
+    corners = np.array([[0, 0, 0, 1], [w, 0, 0, 1], [w, h, 0, 1], [0, h, 0, 1]], float)
+    for i in range(0, sweep.n_frames, 12):
+        quad = (corners @ sweep.image_to_reference[i].T)[:, :3]
+        plane = pv.PolyData(quad, faces=[4, 0, 1, 2, 3])
+        plotter.add_mesh(plane, color="#00a000", opacity=0.15)
+    plotter.add_text(
+        "robot sweep: every 12th image plane over the patient's cartilages",
+        font_size=11,
+        color="black",
+    )
+    up = pose[:3, :3] @ np.array([0, -1.0, 0])
+    head = pose[:3, :3] @ np.array([0, 0, 1.0])
+    plotter.view_vector(up + 0.3 * head, viewup=head)
+    plotter.reset_camera()
+    plotter.camera.zoom(1.5)
+    plotter.screenshot(str(images / "simulator-sweep.png"))
+    plotter.close()
+
+
 if __name__ == "__main__":
     register_face()
     phantom()
+    simulator()

@@ -14,10 +14,12 @@ from ribpath.scene import Scene
 from ribpath.stages import CHAIN
 
 TEMPLATE_SOURCE, PATIENT_SOURCE = "phantom.template", "phantom.patient"
+# the demo's data: template seed 1; patient seed 2 with a short sweep so the demo stays quick
+DEMO_VALUES = {TEMPLATE_SOURCE: {"seed": 1}, PATIENT_SOURCE: {"seed": 2, "frames": 600}}
 
 
-def _source(registry: Registry, method_id: str, seed: int, out: FsPath) -> Scene:
-    scene = run_source(registry, method_id, {"seed": seed})
+def _source(registry: Registry, method_id: str, out: FsPath) -> Scene:
+    scene = run_source(registry, method_id, DEMO_VALUES[method_id])
     scene.save(out)
     return scene
 
@@ -40,9 +42,9 @@ def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
         available.append(step.stage)
     missing = [s for s in CHAIN if s not in available]
     with console.status("making phantom template and patient"):
-        template = _source(registry, TEMPLATE_SOURCE, 1, out / "template")
+        template = _source(registry, TEMPLATE_SOURCE, out / "template")
         patient = (
-            _source(registry, PATIENT_SOURCE, 2, out / "patient")
+            _source(registry, PATIENT_SOURCE, out / "patient")
             if (PATIENT_SOURCE in registry.methods)
             else Scene()
         )

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ribpath.errors import ParamsError, PipelineError, RibpathError
 from ribpath.registry import Registry
-from ribpath.scene import Node, Provenance, Scene
+from ribpath.scene import Node, Provenance, Scene, attach_label_names
 from ribpath.stages import CHAIN, STAGES, Method, Params
 
 
@@ -186,7 +186,10 @@ class Runner:
         inputs, used = {}, []
         for port_name, port in stage.inputs.items():
             if port.node in scene:
-                inputs[port_name] = scene.get(port.node).data
+                node = scene.get(port.node)
+                if node.kind == "labelmap":
+                    attach_label_names(node.data, node.meta.get("labels", {}))
+                inputs[port_name] = node.data
                 used.append(port.node)
             elif not port.optional:
                 makers = [

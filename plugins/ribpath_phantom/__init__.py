@@ -83,8 +83,9 @@ def _posed(img: sitk.Image, pose: np.ndarray) -> sitk.Image:
     return img
 
 
-def _nodes(p: PhantomParams, frame: str, pose: np.ndarray, with_ct: bool, prefix: str) -> list:
-    anatomy = make_anatomy(p.seed, p.variation, p.deformation_mm)
+def _nodes(
+    p: PhantomParams, anatomy: Anatomy, frame: str, pose: np.ndarray, with_ct: bool, prefix: str
+) -> list[Node]:
     table = {**anatomy.subject.table(), "seed": p.seed, "pose": pose.round(9).tolist()}
     nodes = [
         Node("gt_cartilage_surface", "points", cartilage_surface(anatomy, pose), frame),
@@ -104,16 +105,17 @@ def _nodes(p: PhantomParams, frame: str, pose: np.ndarray, with_ct: bool, prefix
 
 def run_template(inputs: Mapping[str, Any], p: PhantomParams) -> dict[str, Any]:
     """A CT template scene: CT in HU, labelmap, true cartilage surfaces, the 18 waypoints."""
-    return {"nodes": _nodes(p, "template", np.eye(4), True, "")}
+    anatomy = make_anatomy(p.seed, p.variation, p.deformation_mm)
+    return {"nodes": _nodes(p, anatomy, "template", np.eye(4), True, "")}
 
 
 def run_patient(inputs: Mapping[str, Any], p: PatientParams) -> dict[str, Any]:
     """A patient in the robot frame at a random rigid pose, with its ground truth and sweep."""
     pose = body_to_robot(np.random.default_rng([p.seed, 1]), p.tilt_deg, p.yaw_deg)
-    nodes = _nodes(p, "patient", pose, p.ct, "patient_")
+    anatomy = make_anatomy(p.seed, p.variation, p.deformation_mm)
+    nodes = _nodes(p, anatomy, "patient", pose, p.ct, "patient_")
     if p.frames:
         rng = np.random.default_rng([p.seed, 3])
-        anatomy = make_anatomy(p.seed, p.variation, p.deformation_mm)
         sim = simulate_sweep(
             anatomy,
             pose,

@@ -436,14 +436,17 @@ class Anatomy:
                 out[idx[e <= 0]] = tube.label
         return out
 
-    def skin_y(self, x: np.ndarray, z: np.ndarray, step: float = 0.1) -> np.ndarray:
-        """Anterior skin surface: the y where the body begins at undeformed (x, z)."""
+    def skin_y(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Anterior skin surface: the y where the body begins at undeformed (x, z), to 0.02 mm
+        (a 1 mm search, then a fine one inside the step that crossed the skin)."""
+        x, z = np.asarray(x, float)[:, None], np.asarray(z, float)[:, None]
         lo, _ = self.extent()
-        ys = np.arange(lo[1], 0.0, step)
-        xx = np.broadcast_to(np.asarray(x, float)[:, None], (len(x), len(ys)))
-        zz = np.broadcast_to(np.asarray(z, float)[:, None], (len(x), len(ys)))
-        inside = self.soft_labels(xx, np.broadcast_to(ys, xx.shape), zz) != AIR
-        return ys[np.argmax(inside, axis=1)] - step / 2
+        coarse = np.arange(lo[1], 0.0, 1.0)
+        inside = self.soft_labels(x + 0 * coarse, coarse + 0 * x, z + 0 * coarse) != AIR
+        start = coarse[np.maximum(np.argmax(inside, axis=1) - 1, 0)][:, None]
+        fine = start + np.arange(0.0, 1.0 + 1e-9, 0.02)
+        inside = self.soft_labels(x + 0 * fine, fine, z + 0 * fine) != AIR
+        return fine[np.arange(len(fine)), np.argmax(inside, axis=1)] - 0.01
 
     def tissue_hu(self) -> np.ndarray:
         """HU of each tissue label (index = label), bone and cartilage excluded."""

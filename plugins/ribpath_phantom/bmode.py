@@ -12,6 +12,8 @@ compression make the 8-bit frame.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -234,9 +236,14 @@ def _reverberations(echo_re, echo_im, lung, re, im) -> None:
 
 
 def label_frames(anatomy: Anatomy, probe: Probe, image_to_body: np.ndarray) -> np.ndarray:
-    """Labels (N, H, L) along the L scanlines of every frame."""
+    """Labels (N, H, L) along the L scanlines of every frame (frames in parallel threads:
+    the heavy numpy and KD-tree work releases the GIL)."""
     out = np.empty((len(image_to_body), probe.height_px, probe.scanlines), np.uint8)
-    for i, pose in enumerate(image_to_body):
-        pts = frame_points(probe, pose, anatomy)
+
+    def one(i: int) -> None:
+        pts = frame_points(probe, image_to_body[i], anatomy)
         out[i] = anatomy.labels_at(pts.reshape(-1, 3)).reshape(out.shape[1:])
+
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        list(pool.map(one, range(len(image_to_body))))
     return out

@@ -86,8 +86,8 @@ def _skin_frames(anatomy: Anatomy, xz: np.ndarray, plane: str) -> tuple[np.ndarr
     y = anatomy.skin_y(q[:, 0], q[:, 1])
     pts = anatomy.deformation.forward(np.column_stack([q[:, 0], y, q[:, 1]])).reshape(-1, 5, 3)
     tx, tz = pts[:, 1] - pts[:, 2], pts[:, 3] - pts[:, 4]
-    tx = gaussian_filter1d(tx, 15, axis=0, mode="nearest")
-    tz = gaussian_filter1d(tz, 15, axis=0, mode="nearest")
+    tx = gaussian_filter1d(tx, 3, axis=0, mode="nearest")
+    tz = gaussian_filter1d(tz, 3, axis=0, mode="nearest")
     outward = np.cross(tz, tx)
     outward *= np.where(outward[:, 1:2] > 0, -1.0, 1.0)  # anterior is -y
     beam = -outward / np.linalg.norm(outward, axis=1, keepdims=True)
@@ -133,12 +133,16 @@ def acquire(
     for j, (line, n) in enumerate(zip(lines, counts.astype(int), strict=True)):
         duration = line.length / speed
         rt = np.arange(0.0, duration + 1.5 / ROBOT_HZ, 1.0 / ROBOT_HZ)
-        s = np.clip(rt / duration, 0, 1)
-        xz = np.asarray(line.start) + s[:, None] * (np.asarray(line.end) - np.asarray(line.start))
+        # the skin is found every 0.5 mm along the line; robot poses interpolate between
+        knots = np.linspace(0, 1, max(2, int(line.length / 0.5) + 1))
+        xz = np.asarray(line.start) + knots[:, None] * (
+            np.asarray(line.end) - np.asarray(line.start)
+        )
         skin, rot = _skin_frames(anatomy, xz, line.plane)
-        probe_body = np.tile(np.eye(4), (len(rt), 1, 1))
-        probe_body[:, :3, :3] = rot
-        probe_body[:, :3, 3] = skin + pressure_mm * rot[:, :, 2]
+        at_knots = np.tile(np.eye(4), (len(knots), 1, 1))
+        at_knots[:, :3, :3] = rot
+        at_knots[:, :3, 3] = skin + pressure_mm * rot[:, :, 2]
+        probe_body = _interpolate(knots * duration, at_knots, np.clip(rt, 0, duration))
         robot = pose @ probe_body
         it = (np.arange(n) + 0.5) / IMAGE_FPS
         true_poses.append(_interpolate(rt, probe_body, it) @ i2p)

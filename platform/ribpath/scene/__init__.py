@@ -1,6 +1,14 @@
 """Scene model: nodes, their kinds and files, transforms, and the scene folder."""
 
-from ribpath.scene.data import Path, Sweep, Waypoint, label_names, labelled_points
+from ribpath.scene.data import (
+    Path,
+    Sweep,
+    Waypoint,
+    attach_label_names,
+    label_names,
+    labelled_points,
+    labelmap_names,
+)
 from ribpath.scene.node import FRAMES, KINDS, Node, Provenance
 from ribpath.scene.scene import Scene
 from ribpath.scene.storage import read_sequence_metafile, same_data
@@ -18,8 +26,10 @@ __all__ = [
     "Sweep",
     "Transform",
     "Waypoint",
+    "attach_label_names",
     "label_names",
     "labelled_points",
+    "labelmap_names",
     "read_sequence_metafile",
     "same_data",
 ]

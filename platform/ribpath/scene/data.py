@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
 import pyvista as pv
+import SimpleITK as sitk
 
 
 @dataclass(eq=False)
@@ -79,3 +81,20 @@ def label_names(poly: pv.PolyData) -> dict[int, str]:
     """The ``{value: name}`` map of a labelled cloud made by ``labelled_points``."""
     pairs = (str(s).split(":", 1) for s in poly.field_data["label_names"])
     return {int(k): v for k, v in pairs}
+
+
+LABELS_KEY = "ribpath_labels"
+
+
+def attach_label_names(img: sitk.Image, names: dict) -> sitk.Image:
+    """Give a labelmap image its ``{value: name}`` map in memory (image metadata), so a method
+    that receives only the image still knows what each value means."""
+    img.SetMetaData(LABELS_KEY, json.dumps({str(k): str(v) for k, v in names.items()}))
+    return img
+
+
+def labelmap_names(img: sitk.Image) -> dict[int, str]:
+    """The ``{value: name}`` map the host attached to a labelmap (empty when none)."""
+    if not img.HasMetaDataKey(LABELS_KEY):
+        return {}
+    return {int(k): v for k, v in json.loads(img.GetMetaData(LABELS_KEY)).items()}

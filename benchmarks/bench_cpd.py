@@ -1,0 +1,102 @@
+"""Non-rigid CPD: registration.cpd vs pycpd and probreg, same input, same machine, one run.
+
+    python benchmarks/bench_cpd.py [--points 1500] [--large 30000]
+
+Input: probreg's face-x -> face-y (23,728 points, rows correspond), ../shared/data/peers/.
+The peers run with their default parameters on a common subsample of ``--points`` rows (at the
+full 23,728 points pycpd needs an M x N matrix per step, several GB, and hours); ribpath runs on
+the same subsample and on the full clouds. Error: mean distance of each moved point to its
+corresponding fixed point. ``--large`` also times ribpath at that many points per cloud.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+import pyvista as pv
+
+from ribpath.registry import Registry
+
+PEERS = Path(__file__).resolve().parents[2] / "shared" / "data" / "peers"
+
+
+def ours(reg: Registry, x: np.ndarray, y: np.ndarray, **values) -> tuple[np.ndarray, float]:
+    method = reg.method("registration.cpd")
+    params = reg.make_params(method, values, "bench")
+    out, seconds = reg.run_method(
+        method, {"moving": pv.PolyData(x), "fixed": pv.PolyData(y)}, params, "bench"
+    )
+    return np.asarray(out["moved"].points), seconds
+
+
+def pycpd_run(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+    from pycpd import DeformableRegistration
+
+    t = time.perf_counter()
+    moved, _ = DeformableRegistration(X=y, Y=x).register()
+    return moved, time.perf_counter() - t
+
+
+def probreg_run(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+    from probreg import cpd
+
+    t = time.perf_counter()
+    result = cpd.registration_cpd(x, y, tf_type_name="nonrigid")
+    moved = result.transformation.transform(x)
+    return np.asarray(moved), time.perf_counter() - t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=1500)
+    ap.add_argument("--large", type=int, default=30000)
+    args = ap.parse_args()
+    x = np.loadtxt(PEERS / "probreg-face-x.txt")
+    y = np.loadtxt(PEERS / "probreg-face-y.txt")
+    rows = np.random.default_rng(0).choice(len(x), args.points, replace=False)
+    xs, ys = x[rows], y[rows]
+    reg = Registry(only={"ribpath_reg_cpd"})
+
+    def err(moved: np.ndarray, target: np.ndarray) -> float:
+        return float(np.linalg.norm(moved - target, axis=1).mean())
+
+    results = []
+    moved, sec = ours(reg, xs, ys)
+    results.append(("ribpath registration.cpd", args.points, err(moved, ys), sec))
+    moved, sec = pycpd_run(xs, ys)
+    results.append(("pycpd 2.0 DeformableRegistration", args.points, err(moved, ys), sec))
+    moved, sec = probreg_run(xs, ys)
+    results.append(("probreg 0.3.8 registration_cpd nonrigid", args.points, err(moved, ys), sec))
+    moved, sec = ours(reg, x, y)
+    results.append(("ribpath registration.cpd (full clouds)", len(x), err(moved, y), sec))
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
+    print(f"before registration: mean error {err(xs, ys):.3f} (subsample), {err(x, y):.3f} (full)")
+    print("| method | points | mean error | seconds |\n|---|---|---|---|")
+    for name, n, e, s in results:
+        print(f"| {name} | {n} | {e:.3f} | {s:.2f} |")
+    base = results[0][3]
+    print(
+        f"speed-up vs pycpd: {results[1][3] / base:.1f}x, vs probreg: {results[2][3] / base:.1f}x"
+    )
+    if args.large:
+        rng = np.random.default_rng(1)
+        big = np.concatenate([x, x[rng.choice(len(x), max(0, args.large - len(x)))]])[: args.large]
+        big = big + rng.normal(0, 0.3, big.shape)
+        target = big + 3.0 * np.sin(big[:, [1, 2, 0]] / 40.0)
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        _, sec = ours(reg, big, target)
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        print(
+            f"ribpath at {args.large:,} <-> {args.large:,} points: {sec:.2f} s, "
+            f"peak RSS {max(peak, before) / 1024:.0f} MiB"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,91 @@
+"""CT extraction: bone by threshold, costal cartilages 2-5 and the sternum found from anatomy.
+
+``ct.threshold`` (stage ``ct_extraction``) turns a CT in Hounsfield units into the template
+point cloud P_ct (cartilages L2..L5, R2..R5 and the sternum, Poisson-disk sampled), the bone
+mesh and a labelmap. Non-calcified cartilage (~60-150 HU) cannot be told from muscle by a
+threshold alone, so it is grown from the anatomy: voxels in a cartilage window that bridge a
+rib's anterior end and the sternum; cartilages are numbered from the sternal angle.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from pydantic import Field, model_validator
+
+from ribpath import Method, Params, hookimpl
+
+from .extract import extract
+
+
+class CtParams(Params):
+    bone_hu: float = Field(200.0, ge=100, le=1000, description="bone threshold (HU)")
+    cartilage_low_hu: float = Field(
+        80.0, ge=0, le=300, description="cartilage window, lower bound (HU, after smoothing)"
+    )
+    cartilage_high_hu: float = Field(
+        190.0, ge=50, le=600, description="cartilage window, upper bound (HU, after smoothing)"
+    )
+    working_mm: float = Field(
+        1.0, ge=0.5, le=3.0, description="isotropic working spacing the CT is resampled to (mm)"
+    )
+    smoothing_mm: float = Field(0.8, ge=0, le=3, description="Gaussian smoothing sigma (mm)")
+    point_spacing_mm: float = Field(
+        1.0, ge=0.3, le=5, description="mean spacing of the Poisson-disk sampled points (mm)"
+    )
+    min_bone_ml: float = Field(
+        2.0, ge=0, le=100, description="bone components smaller than this are noise (ml)"
+    )
+
+    @model_validator(mode="after")
+    def _window(self) -> CtParams:
+        if self.cartilage_low_hu >= self.cartilage_high_hu:
+            raise ValueError("cartilage_low_hu must be below cartilage_high_hu")
+        if self.cartilage_high_hu >= self.bone_hu + 100:
+            raise ValueError("cartilage_high_hu must not reach far into bone (bone_hu)")
+        return self
+
+
+def run(inputs: Mapping[str, Any], p: CtParams) -> dict[str, Any]:
+    """Extract P_ct, the bone mesh and labels from ``inputs['ct']``; score against ground
+    truth labels when the scene has them."""
+    return extract(inputs["ct"], p, inputs.get("gt_labels"), inputs.get("gt_cartilage_surface"))
+
+
+@hookimpl
+def ribpath_methods() -> list[Method]:
+    return [
+        Method(
+            id="ct.threshold",
+            stage="ct_extraction",
+            params=CtParams,
+            run=run,
+            summary="bone threshold; cartilages 2-5 grown from rib ends to the sternum; P_ct",
+        )
+    ]
+
+
+@hookimpl
+def ribpath_report_sections(scene: Any) -> list[Any]:
+    """CT extraction: the bone mesh with the labelled P_ct, and P_ct over CT slices."""
+    if "cartilage_points" not in scene or "ct" not in scene:
+        return []
+    from ribpath.render.report import ReportSection
+
+    from .figures import overlay_slices, render_extraction
+
+    step = next((s for s in scene.meta.get("steps", []) if s.get("stage") == "ct_extraction"), {})
+    metrics = step.get("metrics") or {}
+    diag = step.get("diagnostics") or {}
+    rows = [{"measure": k, "value": v} for k, v in {**metrics, **diag}.items()]
+    mesh = scene.get("bone_mesh").data if "bone_mesh" in scene else None
+    cloud = scene.get("cartilage_points").data
+    return [
+        ReportSection(
+            title="CT extraction (ct.threshold)",
+            text="Bone mesh with the cartilage point cloud P_ct by label; P_ct over CT slices.",
+            table=rows or None,
+            figures=[render_extraction(mesh, cloud), overlay_slices(scene.get("ct").data, cloud)],
+        )
+    ]

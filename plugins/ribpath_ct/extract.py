@@ -1,0 +1,386 @@
+"""The steps of ``ct.threshold``: check, resample, bone, sternum, cartilages, points, scores."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import open3d as o3d
+import pyvista as pv
+import SimpleITK as sitk
+from scipy import ndimage
+
+from ribpath.geometry import chamfer
+from ribpath.scene import label_names, labelled_points, labelmap_names
+
+BONE, STERNUM, OTHER_CARTILAGE = 1, 2, 3
+ROI = [f"{s}{k}" for s in "LR" for k in (2, 3, 4, 5)]
+LABEL_OF = {name: 10 + i for i, name in enumerate(ROI)}  # L2..L5 = 10..13, R2..R5 = 14..17
+NAMES = {BONE: "bone", STERNUM: "sternum", OTHER_CARTILAGE: "cartilage_other"}
+NAMES.update({v: f"cartilage_{k}" for k, v in LABEL_OF.items()})
+CONTACT_MM = 3.0
+
+
+def check_ct(ct: sitk.Image, bone_hu: float) -> None:
+    """Refuse what is not a 3-D CT in Hounsfield units with bone in it."""
+    if not isinstance(ct, sitk.Image) or ct.GetDimension() != 3:
+        dim = ct.GetDimension() if isinstance(ct, sitk.Image) else type(ct).__name__
+        raise ValueError(f"ct must be a 3-D image, got {dim}-D")
+    stats = sitk.MinimumMaximumImageFilter()
+    stats.Execute(ct)
+    lo, hi = stats.GetMinimum(), stats.GetMaximum()
+    if lo > -500:
+        raise ValueError(
+            f"ct does not look like Hounsfield units: its minimum is {lo:.0f}, with no air "
+            "(about -1000 HU); rescale it to HU first"
+        )
+    if hi < bone_hu:
+        raise ValueError(f"ct holds no bone: its maximum {hi:.0f} HU is below bone_hu {bone_hu}")
+
+
+def resample_lps(ct: sitk.Image, spacing: float) -> sitk.Image:
+    """The CT on an axis-aligned LPS grid (identity direction) at isotropic ``spacing``."""
+    size = np.array(ct.GetSize())
+    corners = np.array(
+        [[i, j, k] for i in (0, size[0] - 1) for j in (0, size[1] - 1) for k in (0, size[2] - 1)],
+        float,
+    )
+    phys = np.array([ct.TransformContinuousIndexToPhysicalPoint(c.tolist()) for c in corners])
+    lo, hi = phys.min(axis=0), phys.max(axis=0)
+    n = np.maximum(1, np.round((hi - lo) / spacing).astype(int) + 1)
+    ref = sitk.Image([int(v) for v in n], sitk.sitkFloat32)
+    ref.SetOrigin(tuple(lo))
+    ref.SetSpacing((spacing,) * 3)
+    return sitk.Resample(
+        sitk.Cast(ct, sitk.sitkFloat32), ref, sitk.Transform(), sitk.sitkLinear, -1000.0
+    )
+
+
+def _ball(radius_vox: int) -> np.ndarray:
+    r = np.arange(-radius_vox, radius_vox + 1)
+    return (r[:, None, None] ** 2 + r[None, :, None] ** 2 + r[None, None, :] ** 2) <= radius_vox**2
+
+
+def _largest_components(mask: np.ndarray, min_voxels: int) -> tuple[np.ndarray, list[int]]:
+    lab, n = ndimage.label(mask)
+    sizes = np.bincount(lab.ravel())
+    keep = [i for i in range(1, n + 1) if sizes[i] >= min_voxels]
+    return lab, keep
+
+
+def find_sternum(lab: np.ndarray, keep: list[int], body: np.ndarray, h: float) -> int:
+    """The bone component on the anterior midline: long in z, near the body's centre in x,
+    the most anterior such component."""
+    _, _, xs = np.nonzero(body[body.shape[0] // 2 : body.shape[0] // 2 + 1])
+    cx = xs.mean() if len(xs) else body.shape[2] / 2
+    best, best_y = 0, np.inf
+    objects = ndimage.find_objects(lab)
+    for i in keep:
+        sl = objects[i - 1]
+        z_extent = (sl[0].stop - sl[0].start) * h
+        _, yy, xx = np.nonzero(lab[sl] == i)
+        x_mid = xx.mean() + sl[2].start
+        if z_extent < 40 or abs(x_mid - cx) * h > 25 or (sl[2].stop - sl[2].start) * h > 80:
+            continue
+        y_mid = yy.mean() + sl[1].start
+        if y_mid < best_y:
+            best, best_y = i, y_mid
+    if not best:
+        raise ValueError("no sternum found: no long bone on the anterior midline of the CT")
+    return best
+
+
+def sternal_angle(sternum: np.ndarray, h: float) -> int:
+    """Slice index (z) of the sternal angle: where the wide manubrium narrows to the body
+    (the width first falls to a quarter of the way from the body's width to the manubrium's)."""
+    zs = np.flatnonzero(sternum.any(axis=(1, 2)))[::-1]  # superior first (z grows upwards)
+    widths = np.array([np.ptp(np.nonzero(sternum[z])[1]) for z in zs], float)
+    widths = ndimage.uniform_filter1d(widths, max(1, int(4 / h)))
+    n = len(zs)
+    upper = slice(0, max(2, int(0.45 * n)))
+    top = int(np.argmax(widths[upper]))
+    body = float(np.median(widths[int(0.4 * n) : int(0.75 * n)]))
+    level = body + 0.25 * (widths[top] - body)
+    below = np.flatnonzero(widths[top:] <= level)
+    return int(zs[top + below[0]]) if len(below) else int(zs[n // 3])
+
+
+def extract(
+    ct: sitk.Image, p: Any, gt_labels: sitk.Image | None, gt_surface: pv.PolyData | None
+) -> dict[str, Any]:
+    times: dict[str, float] = {}
+    t = time.perf_counter()
+    check_ct(ct, p.bone_hu)
+    work = resample_lps(ct, p.working_mm)
+    h = p.working_mm
+    smooth_img = sitk.SmoothingRecursiveGaussian(work, p.smoothing_mm) if p.smoothing_mm else work
+    smooth = sitk.GetArrayFromImage(smooth_img)
+    times["resample_smooth_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    body = smooth > -500
+    bone_mask = smooth > p.bone_hu
+    lab, keep = _largest_components(bone_mask, int(p.min_bone_ml * 1000 / h**3))
+    if not keep:
+        raise ValueError("no bone found: no bone component above min_bone_ml")
+    st = find_sternum(lab, keep, body, h)
+    sternum = lab == st
+    cage = np.isin(lab, [i for i in keep if i != st])
+    small_bone = bone_mask & ~sternum & ~cage  # calcified foci and noise
+    times["bone_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    crop = _anterior_box(sternum, smooth.shape, h)
+    rim = max(1.5, 0.8 * max(ct.GetSpacing()))  # partial-volume rim around bone (mm)
+    found, part, diag = _cartilages(
+        smooth[crop], sternum[crop], cage[crop], small_bone[crop], p, h, rim
+    )
+    labels = np.zeros(smooth.shape, np.uint8)
+    labels[crop] = part
+    times["cartilage_s"] = time.perf_counter() - t
+
+    labels[cage] = BONE
+    labels[sternum] = STERNUM
+    label_img = sitk.GetImageFromArray(labels)
+    label_img.CopyInformation(work)
+
+    t = time.perf_counter()
+    cloud = _point_cloud(smooth, labels, found, p, work)
+    times["points_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    mesh = _bone_mesh(cage | sternum, work)
+    times["mesh_s"] = time.perf_counter() - t
+
+    metrics = _scores(labels, label_img, cloud, found, gt_labels, gt_surface)
+    names = {str(k): v for k, v in NAMES.items()}
+    return {
+        "cartilage_points": cloud,
+        "bone_mesh": mesh,
+        "ct_labels": label_img,
+        "meta": {"ct_labels": {"labels": names}},
+        "metrics": metrics,
+        "diagnostics": {
+            **{k: round(v, 3) for k, v in times.items()},
+            "found": ",".join(sorted(found)) or "none",
+            "missing": ",".join(n for n in ROI if n not in found) or "none",
+            **diag,
+        },
+    }
+
+
+def _anterior_box(sternum: np.ndarray, shape: tuple[int, ...], h: float) -> tuple[slice, ...]:
+    """Where costal cartilages can be: around the sternum, out to the sides and down."""
+    zz, yy, xx = np.nonzero(sternum)
+    lo = [zz.min() - 60 / h, yy.min() - 10 / h, xx.mean() - 150 / h]
+    hi = [zz.max() + 30 / h, yy.max() + 70 / h, xx.mean() + 150 / h]
+    return tuple(
+        slice(int(max(0, a)), int(min(n, b + 1))) for a, b, n in zip(lo, hi, shape, strict=True)
+    )
+
+
+def _cartilages(smooth, sternum, cage, small_bone, p, h, rim):
+    """Cartilage components that bridge a rib and the sternum, numbered from the sternal angle."""
+    near_bone = ndimage.binary_dilation(cage | sternum, _ball(max(1, round(rim / h))))
+    window = (smooth >= p.cartilage_low_hu) & (smooth <= p.cartilage_high_hu)
+    cand = (window & ~near_bone) | small_bone
+    cand = ndimage.binary_opening(cand, _ball(1))
+    comp, _ = ndimage.label(cand)
+    reach = _ball(max(1, round((CONTACT_MM + rim) / h)))
+    st_zone = ndimage.binary_dilation(sternum, reach)
+    cage_zone = ndimage.binary_dilation(cage, reach)
+    comp = _split_at_ribs(comp, cage_zone, h)
+    touch_st = np.unique(comp[st_zone & (comp > 0)])
+    touch_cage = set(np.unique(comp[cage_zone & (comp > 0)]).tolist())
+    st_x = np.nonzero(sternum)[2].mean()
+    angle = sternal_angle(sternum, h)
+    sizes = np.bincount(comp.ravel())
+    sides: dict[str, list[tuple[float, int]]] = {"L": [], "R": []}
+    for c in touch_st:
+        if c == 0 or c not in touch_cage or sizes[c] * h**3 < 150:
+            continue
+        zz, _, xx = np.nonzero((comp == c) & st_zone)
+        side = "L" if xx.mean() > st_x else "R"  # LPS: +x is the patient's left
+        sides[side].append((float(zz.mean()), int(c)))
+    labels = np.zeros(smooth.shape, np.uint8)
+    labels[comp > 0] = 0
+    found: dict[str, int] = {}
+    diag: dict[str, Any] = {"sternal_angle_z_mm": 0.0}
+    grow = window | small_bone
+    for side, items in sides.items():
+        items.sort(reverse=True)  # superior first
+        if not items:
+            continue
+        second = int(np.argmin([abs(z - angle) for z, _ in items]))
+        objects = ndimage.find_objects(comp)
+        pad = max(1, round(rim / h)) + 1
+        for order, (_, c) in enumerate(items):
+            k = order - second + 2
+            box = tuple(slice(max(0, q.start - pad), q.stop + pad) for q in objects[c - 1])
+            region = ndimage.binary_dilation(
+                comp[box] == c, _ball(pad - 1), mask=grow[box] & ~(cage[box] | sternum[box])
+            )
+            value = LABEL_OF[f"{side}{k}"] if 2 <= k <= 5 else OTHER_CARTILAGE
+            target = labels[box]
+            target[region & (target == 0)] = value
+            if 2 <= k <= 5:
+                found[f"{side}{k}"] = value
+    diag["cartilage_components"] = int(sum(len(v) for v in sides.values()))
+    return found, labels, diag
+
+
+def _split_at_ribs(comp: np.ndarray, cage_zone: np.ndarray, h: float) -> np.ndarray:
+    """Split components that join several ribs (cartilages fused by partial volume at coarse
+    spacing): each voxel goes to the rib contact nearest along the component."""
+    out = comp.copy()
+    next_id = int(comp.max()) + 1
+    for c, box in enumerate(ndimage.find_objects(comp), start=1):
+        if box is None:
+            continue
+        mine = comp[box] == c
+        contacts, m = ndimage.label(mine & cage_zone[box])
+        if m < 2:
+            continue
+        centres = ndimage.center_of_mass(contacts > 0, contacts, range(1, m + 1))
+        sizes = ndimage.sum_labels(contacts > 0, contacts, range(1, m + 1))
+        seeds: list[list[int]] = []
+        for i in np.argsort(sizes)[::-1]:
+            if sizes[i] * h**3 < 20:
+                continue
+            for group in seeds:
+                if np.linalg.norm((np.array(centres[group[0]]) - centres[i]) * h) < 12:
+                    group.append(int(i))
+                    break
+            else:
+                seeds.append([int(i)])
+        if len(seeds) < 2:
+            continue
+        basins = np.zeros(mine.shape, np.int16)
+        for k, group in enumerate(seeds, start=1):
+            basins[np.isin(contacts, [g + 1 for g in group])] = k
+        basins[~mine] = 0
+        free = mine & (basins == 0)
+        while free.any():  # geodesic Voronoi: grow every seed one voxel at a time
+            grown = ndimage.grey_dilation(basins, size=(3, 3, 3))
+            step = free & (grown > 0)
+            if not step.any():
+                break
+            basins[step] = grown[step]
+            free &= ~step
+        target = out[box]
+        for k in range(2, len(seeds) + 1):
+            target[mine & (basins == k)] = next_id
+            next_id += 1
+    return out
+
+
+def _level(smooth: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
+    """Iso-value half way between the structure and the tissue around it."""
+    inner = ndimage.binary_erosion(mask, iterations=1)
+    inside = np.median(smooth[inner if inner.any() else mask])
+    shell = ndimage.binary_dilation(mask, iterations=4) & ~ndimage.binary_dilation(
+        mask, iterations=2
+    )
+    around = smooth[shell]
+    around = around[(around > -200) & (around < inside)]
+    outside = np.median(around) if len(around) else 40.0
+    return float((inside + outside) / 2), float(outside)
+
+
+def _point_cloud(smooth, labels, found, p, work) -> pv.PolyData:
+    """Iso-surface of each structure at the level half way to its surroundings (sub-voxel),
+    Poisson-disk sampled (open3d) at ``point_spacing_mm``."""
+    pts, labs, names = [], [], {}
+    targets = [(name, LABEL_OF[name]) for name in ROI if name in found] + [("sternum", STERNUM)]
+    objects = ndimage.find_objects(labels)
+    spacing, origin = np.array(work.GetSpacing()), np.array(work.GetOrigin())
+    o3d.utility.random.seed(p.seed)
+    for out_value, (name, value) in enumerate(targets, start=1):
+        box = tuple(slice(max(0, q.start - 6), q.stop + 6) for q in objects[value - 1])
+        lab, sm = labels[box], smooth[box]
+        mask = lab == value
+        level, outside = _level(sm, mask)
+        zone = ndimage.binary_dilation(mask, iterations=1)
+        vol = np.where(zone, sm, outside).astype(np.float32)
+        corner = origin + np.array([q.start for q in box[::-1]]) * spacing
+        grid = pv.ImageData(dimensions=vol.shape[::-1], spacing=tuple(spacing), origin=corner)
+        grid.point_data["v"] = vol.ravel()
+        surf = grid.contour([level], scalars="v").triangulate().clean()
+        if surf.n_points < 10:
+            continue
+        mesh = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(surf.points), o3d.utility.Vector3iVector(surf.regular_faces)
+        )
+        n = max(20, int(surf.area / p.point_spacing_mm**2))
+        xyz = np.asarray(mesh.sample_points_poisson_disk(n, init_factor=3).points)
+        if name != "sternum":  # drop the faces a cartilage shares with its rib and the sternum
+            bone = ndimage.binary_dilation(np.isin(lab, [BONE, STERNUM]), iterations=1)
+            xyz = xyz[~_lookup(bone, xyz - corner + origin, work)]
+        pts.append(xyz)
+        labs.append(np.full(len(xyz), out_value))
+        names[out_value] = name
+    if not pts:
+        raise ValueError("no cartilage or sternum surface could be extracted")
+    return labelled_points(np.concatenate(pts), np.concatenate(labs), names)
+
+
+def _lookup(mask: np.ndarray, xyz: np.ndarray, img: sitk.Image) -> np.ndarray:
+    """``mask`` (z, y, x) at physical points of an axis-aligned image grid (nearest voxel)."""
+    idx = np.rint((xyz - np.array(img.GetOrigin())) / np.array(img.GetSpacing())).astype(int)
+    idx = np.clip(idx, 0, np.array(mask.shape[::-1]) - 1)
+    return mask[idx[:, 2], idx[:, 1], idx[:, 0]]
+
+
+def _bone_mesh(mask: np.ndarray, work: sitk.Image) -> pv.PolyData:
+    """A light triangle mesh of the bone for reports (2 mm sampling, decimated)."""
+    step = max(1, round(2.0 / work.GetSpacing()[0]))
+    sub = mask[::step, ::step, ::step].astype(np.float32)
+    sp = np.array(work.GetSpacing()) * step
+    grid = pv.ImageData(dimensions=sub.shape[::-1], spacing=tuple(sp), origin=work.GetOrigin())
+    grid.point_data["m"] = sub.ravel()
+    surf = grid.contour([0.5], scalars="m").triangulate()
+    return surf.decimate(0.7) if surf.n_faces > 2000 else surf
+
+
+def _scores(labels, label_img, cloud, found, gt_labels, gt_surface) -> dict[str, float]:
+    """Dice of cartilages 2-5 and branch-label accuracy against the phantom's labels; Chamfer
+    distance of P_ct to the true surfaces."""
+    out: dict[str, float] = {"cartilages_found": float(len(found))}
+    if gt_labels is not None:
+        gt = sitk.GetArrayFromImage(
+            sitk.Resample(gt_labels, label_img, sitk.Transform(), sitk.sitkNearestNeighbor, 0)
+        )
+        gt_names = {v: k for k, v in labelmap_names(gt_labels).items()}
+        want = {
+            v: k.split("_")[1]
+            for k, v in gt_names.items()
+            if k.startswith("cartilage_") and k.split("_")[1] in ROI
+        }
+        truth = np.isin(gt, list(want))
+        ours = np.isin(labels, list(LABEL_OF.values()))
+        out["dice_cartilage"] = float(2 * (truth & ours).sum() / max(1, truth.sum() + ours.sum()))
+        right = 0
+        for name, value in found.items():
+            votes = gt[labels == value]
+            votes = votes[np.isin(votes, list(want))]
+            if len(votes) and want[int(np.bincount(votes).argmax())] == name:
+                right += 1
+        out["branch_labels_correct"] = right / max(1, len(found))
+    if gt_surface is not None:
+        names = label_names(gt_surface)
+        ours_names = label_names(cloud)
+        in_bone = np.isin(labels, [BONE, STERNUM])
+        dists = []
+        for value, name in ours_names.items():
+            if name == "sternum":
+                continue
+            gv = [k for k, v in names.items() if v == name]
+            if not gv:
+                continue
+            a = cloud.points[cloud.point_data["label"] == value]
+            b = gt_surface.points[gt_surface.point_data["label"] == gv[0]]
+            b = b[~_lookup(in_bone, b, label_img)]  # the part inside rib or sternum is not seen
+            dists.append(chamfer(a, b))
+        if dists:
+            out["chamfer_mm"] = float(np.mean(dists))
+    return out

@@ -1,0 +1,110 @@
+"""Non-rigid Coherent Point Drift: ``registration.cpd``.
+
+Low-rank kernel, subsampled fit, a field that moves any template point (waypoints included).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pyvista as pv
+from pydantic import Field
+
+from ribpath import Method, Params, hookimpl
+from ribpath.scene import DisplacementFieldTransform, LinearTransform
+
+from .cpd import cpd_nonrigid, nearest_residual
+
+MIN_POINTS = 10
+
+
+class CpdParams(Params):
+    beta: float = Field(2.0, gt=0, le=20, description="kernel width, in units of the RMS radius")
+    lam: float = Field(2.0, gt=0, le=1000, description="smoothness weight lambda")
+    w: float = Field(0.1, ge=0, lt=1, description="outlier weight (uniform component)")
+    max_iterations: int = Field(150, ge=1, le=5000, description="EM iterations at most")
+    tolerance: float = Field(1e-5, gt=0, description="stop when sigma^2 changes less (relative)")
+    max_points: int = Field(
+        2000, ge=50, le=20_000, description="fit on at most this many points per cloud"
+    )
+    rank: int = Field(150, ge=5, le=5000, description="leading eigenvectors of the kernel")
+    grid_mm: float = Field(5.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
+
+
+def check_clouds(moving: np.ndarray, fixed: np.ndarray) -> str:
+    """Refuse unusable clouds; return a warning for clouds that look like metres."""
+    for name, pts in (("moving", moving), ("fixed", fixed)):
+        if len(pts) < MIN_POINTS:
+            raise ValueError(f"{name} cloud has {len(pts)} points; CPD needs {MIN_POINTS}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError(f"{name} cloud holds NaN or infinite coordinates")
+    extent = max(np.ptp(moving, axis=0).max(), np.ptp(fixed, axis=0).max())
+    if extent < 5.0:
+        message = (
+            f"clouds span only {extent:.3g} units: ribpath works in millimetres (are these metres?)"
+        )
+        warnings.warn(message, stacklevel=2)
+        return message
+    return ""
+
+
+def run_cpd(inputs: Mapping[str, Any], p: CpdParams) -> dict[str, Any]:
+    """Register ``moving`` onto ``fixed`` non-rigidly, starting from ``initial`` when given."""
+    initial = inputs.get("initial") or LinearTransform.identity()
+    moving0 = np.asarray(inputs["moving"].points, float)
+    fixed = np.asarray(inputs["fixed"].points, float)
+    warning = check_clouds(moving0, fixed)
+    moving = initial.apply(moving0)
+    if moving.shape == fixed.shape and np.allclose(moving, fixed, atol=1e-9):
+        transform, moved, iterations, sigma2 = initial, moving, 0, 0.0
+    else:
+        fit = cpd_nonrigid(
+            moving, fixed, p.beta, p.lam, p.w, p.max_iterations, p.tolerance, p.max_points, p.rank
+        )
+        moved = fit(moving)
+        margin = 15.0  # the field reaches a little beyond the template cloud
+        lower, upper = moving0.min(0) - margin, moving0.max(0) + margin
+        transform = DisplacementFieldTransform.from_function(
+            lambda q: fit(initial.apply(q)),
+            lower,
+            upper,
+            p.grid_mm,
+            native={
+                "initial": initial.matrix if hasattr(initial, "matrix") else np.eye(4),
+                "centre": fit.centre,
+                "scale": np.array(fit.scale),
+                "basis": fit.basis,
+                "weights": fit.weights,
+                "beta": np.array(fit.beta),
+            },
+        )
+        iterations, sigma2 = fit.iterations, fit.sigma2
+    out_poly = pv.PolyData(moved)
+    for name in inputs["moving"].point_data:
+        out_poly.point_data[name] = inputs["moving"].point_data[name]
+    for name in inputs["moving"].field_data:
+        out_poly.field_data[name] = inputs["moving"].field_data[name]
+    diagnostics: dict[str, Any] = {
+        "iterations": iterations,
+        "sigma2_mm2": float(sigma2),
+        "residual_mm": nearest_residual(moved, fixed),
+    }
+    if warning:
+        diagnostics["warning"] = warning
+    return {"transform": transform, "moved": out_poly, "diagnostics": diagnostics}
+
+
+@hookimpl
+def ribpath_methods() -> list[Method]:
+    return [
+        Method(
+            id="registration.cpd",
+            stage="registration",
+            params=CpdParams,
+            run=run_cpd,
+            summary="non-rigid Coherent Point Drift, low-rank kernel, subsampled fit",
+        )
+    ]

@@ -1,0 +1,137 @@
+"""Non-rigid Coherent Point Drift (Myronenko & Song 2010) with a low-rank kernel.
+
+The moving cloud Y drifts onto the fixed cloud X as the centroids of a Gaussian mixture whose
+displacement field v(y) = G(y, Y) W is smooth (Gaussian kernel of width beta). Clouds are
+normalised (zero mean, unit RMS radius) so beta and lambda do not depend on units. Large clouds
+are fitted on a subsample (farthest-first, deterministic) and the field is evaluated anywhere,
+so every moving point, and any other template point, moves by the same fitted deformation.
+The M-step uses the K leading eigenvectors of G (Woodbury identity): never an M x N x 3 tensor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class CpdResult:
+    centre: np.ndarray  # normalisation: x_norm = (x - centre) / scale
+    scale: float
+    basis: np.ndarray  # subsampled moving points (normalised), the kernel's centres
+    weights: np.ndarray  # W, (M, 3)
+    beta: float
+    sigma2: float
+    iterations: int
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """Move any points (in the moving cloud's frame, mm) by the fitted deformation."""
+        y = (np.asarray(points, float) - self.centre) / self.scale
+        out = np.empty_like(y)
+        for start in range(0, len(y), 8192):  # float64: the weights cancel to a small field
+            block = y[start : start + 8192]
+            out[start : start + 8192] = block + _gauss(block, self.basis, self.beta) @ self.weights
+        return out * self.scale + self.centre
+
+
+def _sqdist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
+    return np.maximum(d, 0.0)
+
+
+def _gauss(a: np.ndarray, b: np.ndarray, beta: float) -> np.ndarray:
+    return np.exp(_sqdist(a, b) * a.dtype.type(-0.5 / (beta * beta)))
+
+
+def leading_eigen(g: np.ndarray, rank: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``rank`` leading eigenpairs of a symmetric PSD matrix (randomised range finder with
+    power iterations, Halko et al. 2011; deterministic)."""
+    m = len(g)
+    if rank >= m // 2:
+        vals, vecs = np.linalg.eigh(g)
+        return np.maximum(vals, 1e-12), vecs
+    omega = np.random.default_rng(0).standard_normal((m, rank + 20))
+    q, _ = np.linalg.qr(g @ omega)
+    for _ in range(2):
+        q, _ = np.linalg.qr(g @ q)
+    vals, small = np.linalg.eigh(q.T @ g @ q)
+    vecs = q @ small
+    keep = np.argsort(vals)[::-1][:rank]
+    return np.maximum(vals[keep], 1e-12), vecs[:, keep]
+
+
+def farthest_subsample(points: np.ndarray, count: int) -> np.ndarray:
+    """Indices of ``count`` points spread evenly over the cloud (deterministic)."""
+    n = len(points)
+    if n <= count:
+        return np.arange(n)
+    # a voxel grid keeps the spread, then an even pick along the sorted cells
+    lo, hi = points.min(0), points.max(0)
+    cell = float(np.prod(np.maximum(hi - lo, 1e-9)) / count) ** (1 / 3)
+    keys = np.floor((points - lo) / cell).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    first = np.sort(first)
+    if len(first) >= count:
+        return first[np.linspace(0, len(first) - 1, count).astype(int)]
+    rest = np.setdiff1d(np.arange(n), first)
+    extra = rest[np.linspace(0, len(rest) - 1, count - len(first)).astype(int)]
+    return np.sort(np.concatenate([first, extra]))
+
+
+def cpd_nonrigid(
+    moving: np.ndarray,
+    fixed: np.ndarray,
+    beta: float = 2.0,
+    lam: float = 2.0,
+    w: float = 0.1,
+    max_iterations: int = 150,
+    tolerance: float = 1e-5,
+    max_points: int = 3000,
+    rank: int = 150,
+) -> CpdResult:
+    """Fit the non-rigid CPD deformation of ``moving`` onto ``fixed`` (both N x 3, mm)."""
+    centre = moving.mean(0)
+    scale = float(np.sqrt(((moving - centre) ** 2).sum(1).mean()))
+    y_all = (moving - centre) / scale
+    x_all = (fixed - centre) / scale
+    y = y_all[farthest_subsample(y_all, max_points)]
+    x = x_all[farthest_subsample(x_all, max_points)]
+    m, n, d = len(y), len(x), 3
+    vals, vecs = leading_eigen(_gauss(y, y, beta), rank)
+    sigma2 = float(_sqdist(x, y).sum() / (d * m * n))
+    wgt = np.zeros((m, d))
+    t = y.copy()
+    x2 = (x * x).sum(1)
+    iterations = 0
+    x32 = x.astype(np.float32)
+    while iterations < max_iterations:
+        iterations += 1
+        # E-step: posterior of mixture component m for point n (float32: the heavy part)
+        k_mn = np.exp(_sqdist(t.astype(np.float32), x32) * np.float32(-0.5 / sigma2))
+        c = (2 * np.pi * sigma2) ** (d / 2) * w / (1 - w) * m / n
+        den = k_mn.sum(0) + c
+        p = k_mn / den
+        p1, pt1, px = p.sum(1, dtype=float), p.sum(0, dtype=float), (p @ x32).astype(float)
+        np_ = p1.sum()
+        # M-step (low-rank Woodbury): W = (dP G + s I)^-1 (PX - dP Y), s = lambda sigma^2
+        s = lam * sigma2
+        f = px - p1[:, None] * y
+        inner = s * np.diag(1.0 / vals) + vecs.T @ (p1[:, None] * vecs)
+        wgt = (f - p1[:, None] * (vecs @ np.linalg.solve(inner, vecs.T @ f))) / s
+        t = y + vecs @ (vals[:, None] * (vecs.T @ wgt))
+        old = sigma2
+        sigma2 = float((pt1 @ x2 - 2.0 * np.sum(px * t) + p1 @ (t * t).sum(1)) / (np_ * d))
+        sigma2 = max(sigma2, 1e-10)
+        if abs(old - sigma2) < tolerance * old:
+            break
+    # v(p) = G(p, Y) W' with W' = Q Q^T W reproduces the low-rank field exactly at the centres
+    # (G Q = Q Lambda) and extends it smoothly everywhere else
+    field = vecs @ (vecs.T @ wgt)
+    return CpdResult(centre, scale, y, field, beta, sigma2 * scale * scale, iterations)
+
+
+def nearest_residual(points: np.ndarray, fixed: np.ndarray) -> float:
+    """Mean distance from moved points to the fixed cloud (mm), a fit diagnostic."""
+    return float(cKDTree(fixed).query(points, workers=-1)[0].mean())

@@ -1,0 +1,95 @@
+"""ct.threshold finds cartilages 2-5 and the sternum in a CT, numbers them, and refuses bad CTs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from ribpath.errors import MethodError
+from ribpath.pipeline import run_source
+from ribpath.registry import Registry
+from ribpath.scene import attach_label_names, label_names
+
+EXPECTED = {"L2", "L3", "L4", "L5", "R2", "R3", "R4", "R5", "sternum"}
+
+
+@pytest.fixture(scope="module")
+def registry() -> Registry:
+    return Registry(only={"ribpath_phantom", "ribpath_ct"})
+
+
+def _run(registry, scene, ct=None, **values):
+    method = registry.method("ct.threshold")
+    gt = scene.get("gt_labels")
+    inputs = {
+        "ct": scene.get("ct").data if ct is None else ct,
+        "gt_labels": attach_label_names(gt.data, gt.meta["labels"]),
+        "gt_cartilage_surface": scene.get("gt_cartilage_surface").data,
+    }
+    out, _ = registry.run_method(method, inputs, registry.make_params(method, values, "t"), "t")
+    return out
+
+
+@pytest.fixture(scope="module")
+def template(registry):
+    return run_source(registry, "phantom.template", {"seed": 31})
+
+
+@pytest.fixture(scope="module")
+def extracted(registry, template):
+    return _run(registry, template)
+
+
+def test_cartilages_match_the_phantom_at_1mm(extracted):
+    m = extracted["metrics"]
+    assert m["cartilages_found"] == 8
+    assert m["dice_cartilage"] >= 0.90
+    assert m["branch_labels_correct"] == 1.0
+    assert m["chamfer_mm"] <= 0.5
+    cloud = extracted["cartilage_points"]
+    assert set(label_names(cloud).values()) == EXPECTED
+    assert extracted["bone_mesh"].n_faces > 1000
+
+
+def test_left_and_right_are_anatomical(extracted, template):
+    cloud = extracted["cartilage_points"]
+    names = label_names(cloud)
+    sternum_x = cloud.points[cloud.point_data["label"] == 9][:, 0].mean()
+    for value, name in names.items():
+        if name != "sternum":
+            x = cloud.points[cloud.point_data["label"] == value][:, 0].mean()
+            assert (x > sternum_x) == (name[0] == "L"), name  # LPS: +x is the patient's left
+
+
+def test_any_direction_matrix_gives_the_same_cartilages(registry, template, extracted):
+    turned = sitk.DICOMOrient(template.get("ct").data, "RAI")
+    assert turned.GetDirection() != template.get("ct").data.GetDirection()
+    out = _run(registry, template, ct=turned)
+    assert out["metrics"]["branch_labels_correct"] == 1.0
+    assert out["metrics"]["dice_cartilage"] >= 0.88
+
+
+def test_cartilages_are_still_found_at_3mm(registry):
+    coarse = run_source(registry, "phantom.template", {"seed": 32, "spacing_mm": 3.0})
+    m = _run(registry, coarse)["metrics"]
+    assert m["cartilages_found"] == 8
+    assert m["branch_labels_correct"] == 1.0
+
+
+def _image(array: np.ndarray) -> sitk.Image:
+    return sitk.GetImageFromArray(array)
+
+
+@pytest.mark.parametrize(
+    ("array", "words"),
+    [
+        (np.zeros((40, 40), np.int16), "3-D"),
+        (np.full((20, 20, 20), 300, np.int16), "Hounsfield"),
+        (np.full((20, 20, 20), -1000, np.int16), "no bone"),
+    ],
+)
+def test_bad_ct_is_refused_with_one_clear_line(registry, template, array, words):
+    with pytest.raises(MethodError, match=words) as err:
+        _run(registry, template, ct=_image(array))
+    assert "ct.threshold" in str(err.value) and "\n" not in str(err.value)

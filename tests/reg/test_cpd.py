@@ -1,0 +1,109 @@
+"""registration.cpd recovers smooth deformations, moves any template point, refuses bad clouds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import pyvista as pv
+
+from ribpath.errors import MethodError
+from ribpath.registry import Registry
+from ribpath.scene import LinearTransform, Node, Scene
+
+PEERS = Path(__file__).resolve().parents[3] / "shared" / "data" / "peers"
+
+
+@pytest.fixture(scope="module")
+def registry() -> Registry:
+    return Registry(only={"ribpath_reg_cpd"})
+
+
+def _run(registry, moving, fixed, initial=None, **values):
+    method = registry.method("registration.cpd")
+    inputs = {"moving": pv.PolyData(moving), "fixed": pv.PolyData(fixed)}
+    if initial is not None:
+        inputs["initial"] = initial
+    out, _ = registry.run_method(method, inputs, registry.make_params(method, values, "t"), "t")
+    return out
+
+
+def _warp(points: np.ndarray) -> np.ndarray:
+    return points + 4.0 * np.sin(points[:, [1, 2, 0]] / 35.0)
+
+
+def test_recovers_a_smooth_deformation_and_moves_any_point(registry):
+    rng = np.random.default_rng(0)
+    moving = rng.uniform(-60, 60, (1500, 3)) * [1.0, 0.4, 1.0]
+    fixed = _warp(moving)
+    out = _run(registry, moving, fixed)
+    moved = np.asarray(out["moved"].points)
+    before = np.linalg.norm(moving - fixed, axis=1).mean()
+    after = np.linalg.norm(moved - fixed, axis=1).mean()
+    assert after < 0.25 * before
+    # a point the fit never saw (a waypoint inside the cloud) moves with the field
+    probe = rng.uniform(-40, 40, (20, 3)) * [1.0, 0.4, 1.0]
+    assert np.linalg.norm(out["transform"].apply(probe) - _warp(probe), axis=1).mean() < 0.3 * (
+        np.linalg.norm(probe - _warp(probe), axis=1).mean()
+    )
+    assert np.abs(out["transform"].apply(moving) - moved).max() < 0.3  # stored field = fit
+
+
+def test_face_peer_data_error_drops(registry):
+    x = np.loadtxt(PEERS / "probreg-face-x.txt")[::20]
+    y = np.loadtxt(PEERS / "probreg-face-y.txt")[::20]
+    moved = np.asarray(_run(registry, x, y)["moved"].points)
+    assert np.linalg.norm(moved - y, axis=1).mean() < 0.5 * np.linalg.norm(x - y, axis=1).mean()
+
+
+def test_starts_from_the_initial_transform(registry):
+    rng = np.random.default_rng(1)
+    moving = rng.uniform(-50, 50, (800, 3))
+    shift = np.eye(4)
+    shift[:3, 3] = [30.0, -10.0, 5.0]
+    fixed = _warp(moving) + shift[:3, 3]
+    out = _run(registry, moving, fixed, initial=LinearTransform(shift))
+    moved = np.asarray(out["moved"].points)
+    assert np.linalg.norm(moved - fixed, axis=1).mean() < 1.0
+
+
+def test_identical_clouds_return_identity_without_iterating(registry):
+    pts = np.random.default_rng(2).uniform(-50, 50, (500, 3))
+    out = _run(registry, pts, pts)
+    assert out["diagnostics"]["iterations"] == 0
+    assert np.allclose(out["transform"].apply(pts), pts)
+
+
+def test_same_input_same_result_and_transform_survives_saving(registry, tmp_path):
+    rng = np.random.default_rng(3)
+    moving = rng.uniform(-50, 50, (600, 3))
+    fixed = _warp(moving)
+    a, b = _run(registry, moving, fixed), _run(registry, moving, fixed)
+    assert np.array_equal(a["moved"].points, b["moved"].points)
+    Scene([Node("transform", "transform", a["transform"], "none", {"from": "t", "to": "p"})]).save(
+        tmp_path / "s"
+    )
+    back = Scene.load(tmp_path / "s").get("transform").data
+    assert np.allclose(back.apply(moving), a["transform"].apply(moving), atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("moving", "words"),
+    [
+        (np.zeros((3, 3)), "needs 10"),
+        (np.full((50, 3), np.nan), "NaN"),
+    ],
+)
+def test_bad_clouds_are_refused(registry, moving, words):
+    fixed = np.random.default_rng(4).uniform(-50, 50, (100, 3))
+    with pytest.raises(MethodError, match=words):
+        _run(registry, moving, fixed)
+
+
+def test_clouds_in_metres_are_flagged(registry):
+    rng = np.random.default_rng(5)
+    moving = rng.uniform(-0.05, 0.05, (300, 3))
+    with pytest.warns(UserWarning, match="millimetres"):
+        out = _run(registry, moving, moving * 1.01)
+    assert "millimetres" in out["diagnostics"]["warning"]
