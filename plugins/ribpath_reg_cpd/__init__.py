@@ -26,12 +26,14 @@ class CpdParams(Params):
     lam: float = Field(2.0, gt=0, le=1000, description="smoothness weight lambda")
     w: float = Field(0.1, ge=0, lt=1, description="outlier weight (uniform component)")
     max_iterations: int = Field(150, ge=1, le=5000, description="EM iterations at most")
-    tolerance: float = Field(1e-5, gt=0, description="stop when sigma^2 changes less (relative)")
+    tolerance: float = Field(1e-4, gt=0, description="stop when sigma^2 changes less (relative)")
     max_points: int = Field(
         2000, ge=50, le=20_000, description="fit on at most this many points per cloud"
     )
     rank: int = Field(150, ge=5, le=5000, description="leading eigenvectors of the kernel")
-    grid_mm: float = Field(5.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
+    grid_mm: float = Field(
+        8.0, gt=0.2, le=20, description="spacing of the stored field (mm; it is smooth)"
+    )
 
 
 def check_clouds(moving: np.ndarray, fixed: np.ndarray) -> str:

@@ -10,6 +10,8 @@ The M-step uses the K leading eigenvectors of G (Woodbury identity): never an M 
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,12 +39,32 @@ class CpdResult:
 
 
 def _sqdist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    d = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
-    return np.maximum(d, 0.0)
+    """Squared distances as one matrix product: [a, |a|^2, 1] . [-2b, 1, |b|^2]."""
+    one_a, one_b = np.ones((len(a), 1), a.dtype), np.ones((len(b), 1), b.dtype)
+    left = np.hstack([a, (a * a).sum(1, keepdims=True), one_a])
+    right = np.hstack([-2.0 * b, one_b, (b * b).sum(1, keepdims=True)])
+    d = left @ right.T
+    return np.maximum(d, 0.0, out=d)
 
 
 def _gauss(a: np.ndarray, b: np.ndarray, beta: float) -> np.ndarray:
     return np.exp(_sqdist(a, b) * a.dtype.type(-0.5 / (beta * beta)))
+
+
+_POOL = ThreadPoolExecutor(max_workers=os.cpu_count() or 1)
+
+
+def _parallel_exp(a: np.ndarray, factor: np.float32) -> np.ndarray:
+    """exp(a * factor) in place, row blocks on every core (numpy releases the GIL)."""
+    blocks = np.array_split(np.arange(len(a)), _POOL._max_workers)
+
+    def one(rows: np.ndarray) -> None:
+        part = a[rows[0] : rows[-1] + 1]
+        np.multiply(part, factor, out=part)
+        np.exp(part, out=part)
+
+    list(_POOL.map(one, [b for b in blocks if len(b)]))
+    return a
 
 
 def leading_eigen(g: np.ndarray, rank: int) -> tuple[np.ndarray, np.ndarray]:
@@ -109,7 +131,7 @@ def cpd_nonrigid(
     while iterations < max_iterations:
         iterations += 1
         # E-step: posterior of mixture component m for point n (float32: the heavy part)
-        k_mn = np.exp(_sqdist(t.astype(np.float32), x32) * np.float32(-0.5 / sigma2))
+        k_mn = _parallel_exp(_sqdist(t.astype(np.float32), x32), np.float32(-0.5 / sigma2))
         c = (2 * np.pi * sigma2) ** (d / 2) * w / (1 - w) * m / n
         den = k_mn.sum(0) + c
         p = k_mn / den
