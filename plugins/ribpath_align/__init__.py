@@ -1,0 +1,121 @@
+"""Coarse rigid alignment of the template cloud onto the patient cloud: ``alignment.sternum-pca``.
+
+Both clouds get a PCA frame (cartilages 2-5 and the sternum: widest left-right, then
+cranio-caudal, thinnest antero-posterior). The four proper rotations that map one frame onto the
+other (the signs of the axes are ambiguous) are each refined by a short rigid ICP and scored by
+the fraction of moved points with a partner within ``gate_mm``, less a penalty when labels both
+clouds carry (sternum, L2..R5) land away from their namesakes; with three or more shared labels
+a fit of their centroids is a fifth hypothesis. The best hypothesis wins; every registration
+method starts from it, so the patient may lie at any pose under the robot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import open3d as o3d
+from pydantic import Field
+
+from ribpath import Method, Params, hookimpl
+from ribpath.geometry import kabsch, nearest_distances, pca_frame
+from ribpath.scene import LinearTransform, label_names
+
+reg = o3d.pipelines.registration
+
+
+class AlignParams(Params):
+    gate_mm: float = Field(8.0, gt=0, le=100, description="a moved point is matched within this")
+    icp_iterations: int = Field(40, ge=0, le=500, description="ICP refinement per hypothesis")
+    max_points: int = Field(4000, ge=100, le=100_000, description="points per cloud used")
+
+
+def _centroids(poly: Any) -> dict[str, np.ndarray]:
+    """Centroid of each named label (sternum, L2..R5) with enough points."""
+    if "label" not in poly.point_data:
+        return {}
+    pts, labels = np.asarray(poly.points), np.asarray(poly.point_data["label"])
+    out = {}
+    for value, name in label_names(poly).items():
+        part = pts[labels == value]
+        if len(part) >= 10:
+            out[name] = np.median(part, axis=0)
+    return out
+
+
+def _thin(points: np.ndarray, count: int) -> np.ndarray:
+    step = max(1, len(points) // count)
+    return points[::step]
+
+
+def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
+    """The rigid transform that lands the template cloud on the patient cloud."""
+    moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
+    moving = np.asarray(moving_poly.points, float)
+    fixed = np.asarray(fixed_poly.points, float)
+    for name, pts in (("moving", moving), ("fixed", fixed)):
+        if len(pts) < 10 or not np.all(np.isfinite(pts)):
+            raise ValueError(f"{name} cloud needs at least 10 finite points, has {len(pts)}")
+    a, b = _thin(moving, p.max_points), _thin(fixed, p.max_points)
+    ca, axes_a, _ = pca_frame(a)
+    cb, axes_b, _ = pca_frame(b)
+    ga, gb = _centroids(moving_poly), _centroids(fixed_poly)
+    shared = sorted(set(ga) & set(gb))
+    pa = np.array([ga[k] for k in shared]).reshape(-1, 3)
+    pb = np.array([gb[k] for k in shared]).reshape(-1, 3)
+    starts = []
+    for signs in ([1, 1, 1], [-1, -1, 1], [-1, 1, -1], [1, -1, -1]):
+        r = axes_b.T @ np.diag(signs) @ axes_a
+        start = np.eye(4)
+        start[:3, :3], start[:3, 3] = r, cb - r @ ca
+        starts.append(start)
+    if len(shared) >= 3:  # labelled anatomy on both sides: fit the label centroids
+        starts.append(kabsch(pa, pb))
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a))
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(b))
+    best, scores = None, []
+    for start in starts:
+        if p.icp_iterations:
+            fit = reg.registration_icp(
+                source,
+                target,
+                3 * p.gate_mm,
+                start,
+                reg.TransformationEstimationPointToPoint(),
+                reg.ICPConvergenceCriteria(max_iteration=p.icp_iterations),
+            )
+            m = np.asarray(fit.transformation)
+        else:
+            m = start
+        moved = a @ m[:3, :3].T + m[:3, 3]
+        score = float((nearest_distances(moved, b) < p.gate_mm).mean())
+        if shared:  # labels must land on their namesakes: 10 mm apart costs 0.2
+            gap = np.linalg.norm(pa @ m[:3, :3].T + m[:3, 3] - pb, axis=1).mean()
+            score -= gap / 50.0
+        scores.append(score)
+        if best is None or score > best[0]:
+            best = (score, m)
+    transform = LinearTransform(best[1])
+    return {
+        "transform": transform,
+        "diagnostics": {
+            "score": best[0],
+            "hypotheses": len(scores),
+            "runner_up_margin": float(best[0] - sorted(scores)[-2]),
+            "shared_labels": len(shared),
+        },
+    }
+
+
+@hookimpl
+def ribpath_methods() -> list[Method]:
+    return [
+        Method(
+            id="alignment.sternum-pca",
+            stage="alignment",
+            params=AlignParams,
+            run=run_align,
+            summary="PCA frames and label centroids as hypotheses, refined by ICP, best score wins",
+        )
+    ]

@@ -1,0 +1,51 @@
+"""alignment.sternum-pca lands the template's cartilages on the patient's at any pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import pyvista as pv
+
+from ribpath.errors import MethodError
+from ribpath.pipeline import run_source
+from ribpath.registry import Registry
+
+
+@pytest.fixture(scope="module")
+def registry() -> Registry:
+    return Registry(only={"ribpath_phantom", "ribpath_align"})
+
+
+def _align(registry, moving, fixed):
+    m = registry.method("alignment.sternum-pca")
+    out, _ = registry.run_method(
+        m, {"moving": moving, "fixed": fixed}, registry.make_params(m, {}, "t"), "t"
+    )
+    return out
+
+
+@pytest.mark.parametrize("labelled", [True, False])
+def test_any_yaw_and_tilt_is_found(registry, labelled):
+    template = run_source(registry, "phantom.template", {"seed": 40, "spacing_mm": 4.0})
+    moving = template.get("gt_cartilage_surface").data
+    wp_t = template.get("gt_waypoints").data.positions
+    errors = []
+    for seed in range(41, 47):
+        patient = run_source(
+            registry, "phantom.patient", {"seed": seed, "frames": 0, "yaw_deg": 180.0}
+        )
+        fixed = patient.get("gt_cartilage_surface").data
+        if not labelled:
+            fixed = pv.PolyData(np.asarray(fixed.points))
+        out = _align(registry, moving, fixed)
+        wp_p = patient.get("gt_waypoints").data.positions
+        errors.append(np.linalg.norm(out["transform"].apply(wp_t) - wp_p, axis=1).mean())
+    assert max(errors) < 20.0, errors
+
+
+def test_tiny_or_broken_clouds_are_refused(registry):
+    good = pv.PolyData(np.random.default_rng(0).normal(size=(100, 3)) * 30)
+    with pytest.raises(MethodError, match="at least 10"):
+        _align(registry, pv.PolyData(np.zeros((3, 3))), good)
+    with pytest.raises(MethodError, match="finite"):
+        _align(registry, good, pv.PolyData(np.full((50, 3), np.nan)))
