@@ -40,9 +40,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=10)
     ap.add_argument("--poses", type=int, default=50)
-    ap.add_argument("--methods", default="registration.icp,registration.cpd")
+    ap.add_argument("--methods", default="registration.icp,registration.nicp,registration.cpd")
     args = ap.parse_args()
-    reg = Registry(only={"ribpath_phantom", "ribpath_align", "ribpath_reg_icp", "ribpath_reg_cpd"})
+    reg = Registry(
+        only={
+            "ribpath_phantom",
+            "ribpath_align",
+            "ribpath_reg_icp",
+            "ribpath_reg_nicp",
+            "ribpath_reg_cpd",
+        }
+    )
     align = reg.method("alignment.sternum-pca")
     methods = [reg.method(m) for m in args.methods.split(",")]
     rng = np.random.default_rng(0)

@@ -1,0 +1,137 @@
+"""Optimal-step non-rigid ICP (Amberg et al. 2007): ``registration.nicp``.
+
+Every template point (a subsample of P_ct, as the nodes of a k-nearest-neighbour graph) gets
+its own affine transform; each step solves one sparse least-squares problem that balances
+distance to the current closest fixed points against the stiffness of neighbouring transforms.
+Stiffness falls along a schedule, from nearly rigid to locally flexible. Pairs farther apart
+than ``gate_mm`` are ignored (partial coverage, outliers). Any other template point (a waypoint)
+moves with the inverse-distance-weighted displacement of its nearest nodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pyvista as pv
+import scipy.sparse as sp
+from pydantic import Field
+from scipy.sparse.linalg import spsolve
+from scipy.spatial import cKDTree
+
+from ribpath import Method, Params, hookimpl
+from ribpath.scene import DisplacementFieldTransform, LinearTransform
+
+
+class NicpParams(Params):
+    stiffness: tuple[float, ...] = Field(
+        (50.0, 20.0, 8.0, 3.0, 1.0), description="stiffness schedule, high (rigid) to low"
+    )
+    steps_per_stiffness: int = Field(3, ge=1, le=50, description="correspondence updates each")
+    neighbours: int = Field(8, ge=2, le=32, description="k of the template's kNN graph")
+    gamma: float = Field(1.0, gt=0, description="weight of translation vs linear part")
+    gate_mm: float = Field(10.0, gt=0, le=200, description="ignore pairs farther apart (mm)")
+    max_points: int = Field(2500, ge=50, le=20_000, description="graph nodes at most")
+    grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
+
+
+def _subsample(points: np.ndarray, count: int) -> np.ndarray:
+    if len(points) <= count:
+        return np.arange(len(points))
+    return np.linspace(0, len(points) - 1, count).astype(int)
+
+
+def nicp(moving: np.ndarray, fixed: np.ndarray, p: NicpParams) -> tuple[np.ndarray, np.ndarray]:
+    """Graph nodes and their displaced positions."""
+    nodes = moving[_subsample(moving, p.max_points)]
+    n = len(nodes)
+    _, nb = cKDTree(nodes).query(nodes, k=min(p.neighbours + 1, n))
+    pairs = np.unique(
+        np.sort(
+            np.stack([np.repeat(np.arange(n), nb.shape[1] - 1), nb[:, 1:].reshape(-1)], 1), axis=1
+        ),
+        axis=0,
+    )
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    e = len(pairs)
+    incidence = sp.csr_matrix(
+        (
+            np.r_[np.ones(e), -np.ones(e)],
+            (np.r_[np.arange(e), np.arange(e)], np.r_[pairs[:, 0], pairs[:, 1]]),
+        ),
+        shape=(e, n),
+    )
+    smooth = sp.kron(incidence, sp.diags([1.0, 1.0, 1.0, p.gamma])).tocsr()
+    homog = np.hstack([nodes, np.ones((n, 1))])
+    rows = np.repeat(np.arange(n), 4)
+    cols = np.arange(4 * n)
+    data_d = sp.csr_matrix((homog.reshape(-1), (rows, cols)), shape=(n, 4 * n))
+    x = np.tile(np.vstack([np.eye(3), np.zeros((1, 3))]), (n, 1))  # 4n x 3
+    tree = cKDTree(fixed)
+    for alpha in p.stiffness:
+        for _ in range(p.steps_per_stiffness):
+            current = data_d @ x
+            dist, idx = tree.query(current, workers=-1)
+            w = (dist < p.gate_mm).astype(float)
+            wd = sp.diags(w) @ data_d
+            a = sp.vstack([alpha * smooth, wd]).tocsc()
+            b = np.vstack([np.zeros((4 * e, 3)), w[:, None] * fixed[idx]])
+            x = spsolve((a.T @ a).tocsc(), a.T @ b)
+            x = np.asarray(x).reshape(4 * n, 3)
+    return nodes, data_d @ x
+
+
+def run_nicp(inputs: Mapping[str, Any], p: NicpParams) -> dict[str, Any]:
+    """Register ``moving`` onto ``fixed`` from ``initial`` (a coarse rigid alignment)."""
+    initial = inputs.get("initial") or LinearTransform.identity()
+    moving0 = np.asarray(inputs["moving"].points, float)
+    fixed = np.asarray(inputs["fixed"].points, float)
+    for name, pts in (("moving", moving0), ("fixed", fixed)):
+        if len(pts) < 10 or not np.all(np.isfinite(pts)):
+            raise ValueError(f"{name} cloud needs at least 10 finite points, has {len(pts)}")
+    moving = initial.apply(moving0)
+    nodes, moved_nodes = nicp(moving, fixed, p)
+    shift = moved_nodes - nodes
+    tree = cKDTree(nodes)
+    k = min(6, len(nodes))
+
+    def deform(q: np.ndarray) -> np.ndarray:
+        q = initial.apply(q)
+        d, i = tree.query(q, k=k, workers=-1)
+        wgt = 1.0 / np.maximum(d, 1e-6) ** 2
+        return q + np.einsum("nk,nkc->nc", wgt, shift[i]) / wgt.sum(1, keepdims=True)
+
+    moved = deform(moving0)
+    lower, upper = moving0.min(0) - 15.0, moving0.max(0) + 15.0
+    transform = DisplacementFieldTransform.from_function(
+        deform, lower, upper, p.grid_mm, native={"nodes": nodes, "displacement": shift}
+    )
+    out = pv.PolyData(moved)
+    for name in inputs["moving"].point_data:
+        out.point_data[name] = inputs["moving"].point_data[name]
+    for name in inputs["moving"].field_data:
+        out.field_data[name] = inputs["moving"].field_data[name]
+    residual = float(cKDTree(fixed).query(moved, workers=-1)[0].mean())
+    return {
+        "transform": transform,
+        "moved": out,
+        "diagnostics": {
+            "nodes": len(nodes),
+            "iterations": len(p.stiffness) * p.steps_per_stiffness,
+            "residual_mm": residual,
+        },
+    }
+
+
+@hookimpl
+def ribpath_methods() -> list[Method]:
+    return [
+        Method(
+            id="registration.nicp",
+            stage="registration",
+            params=NicpParams,
+            run=run_nicp,
+            summary="optimal-step non-rigid ICP on a kNN graph, stiffness schedule, gating",
+        )
+    ]
