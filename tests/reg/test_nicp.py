@@ -52,7 +52,7 @@ def test_fits_a_deformed_surface(registry):
 
 def test_gating_ignores_far_outliers(registry):
     moving = _sheet(1500, 3)
-    outliers = np.random.default_rng(5).uniform(-80, 80, (90, 3)) + [0, 200, 0]
+    outliers = np.random.default_rng(5).uniform(-80, 80, (90, 3)) + np.array([0.0, 200.0, 0.0])
     fixed = np.concatenate([_sheet(3000, 4), outliers])
     out = _run(registry, moving, fixed)
     assert out["diagnostics"]["residual_mm"] < 1.0
