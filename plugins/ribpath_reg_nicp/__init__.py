@@ -31,7 +31,7 @@ class NicpParams(Params):
     steps_per_stiffness: int = Field(3, ge=1, le=50, description="correspondence updates each")
     neighbours: int = Field(8, ge=2, le=32, description="k of the template's kNN graph")
     gamma: float = Field(1.0, gt=0, description="weight of translation vs linear part")
-    gate_mm: float = Field(10.0, gt=0, le=200, description="ignore pairs farther apart (mm)")
+    gate_mm: float = Field(6.0, gt=0, le=200, description="ignore pairs farther apart (mm)")
     max_points: int = Field(2500, ge=50, le=20_000, description="graph nodes at most")
     grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
 
