@@ -93,3 +93,17 @@ def test_bad_ct_is_refused_with_one_clear_line(registry, template, array, words)
     with pytest.raises(MethodError, match=words) as err:
         _run(registry, template, ct=_image(array))
     assert "ct.threshold" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_field_of_view_cut_below_rib_7_and_above_rib_1_keeps_the_numbers(registry, template):
+    ct = template.get("ct").data
+    origin, spacing = np.array(ct.GetOrigin()), np.array(ct.GetSpacing())
+    sternum = template.get("gt_cartilage_surface").data
+    names = {v: k for k, v in label_names(sternum).items()}
+    st = sternum.points[sternum.point_data["label"] == names["sternum"]]
+    z_low, z_high = st[:, 2].min() - 15.0, 0.0  # just below the xiphoid; rib 1's head level
+    k0, k1 = (int((z - origin[2]) / spacing[2]) for z in (z_low, z_high))
+    cut = ct[:, :, k0:k1]
+    out = _run(registry, template, ct=cut)
+    assert out["metrics"]["cartilages_found"] == 8
+    assert out["metrics"]["branch_labels_correct"] == 1.0

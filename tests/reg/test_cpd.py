@@ -12,7 +12,7 @@ from ribpath.errors import MethodError
 from ribpath.registry import Registry
 from ribpath.scene import LinearTransform, Node, Scene
 
-PEERS = Path(__file__).resolve().parents[3] / "shared" / "data" / "peers"
+DATA = Path(__file__).resolve().parent / "data"
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +51,8 @@ def test_recovers_a_smooth_deformation_and_moves_any_point(registry):
 
 
 def test_face_peer_data_error_drops(registry):
-    x = np.loadtxt(PEERS / "probreg-face-x.txt")[::20]
-    y = np.loadtxt(PEERS / "probreg-face-y.txt")[::20]
+    x = np.loadtxt(DATA / "face-x-every20.txt")
+    y = np.loadtxt(DATA / "face-y-every20.txt")
     moved = np.asarray(_run(registry, x, y)["moved"].points)
     assert np.linalg.norm(moved - y, axis=1).mean() < 0.5 * np.linalg.norm(x - y, axis=1).mean()
 
