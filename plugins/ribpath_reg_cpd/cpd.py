@@ -48,15 +48,16 @@ def _sqdist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _gauss(a: np.ndarray, b: np.ndarray, beta: float) -> np.ndarray:
-    return np.exp(_sqdist(a, b) * a.dtype.type(-0.5 / (beta * beta)))
+    return _parallel_exp(_sqdist(a, b), a.dtype.type(-0.5 / (beta * beta)))
 
 
-_POOL = ThreadPoolExecutor(max_workers=os.cpu_count() or 1)
+WORKERS = os.cpu_count() or 1
+_POOL = ThreadPoolExecutor(max_workers=WORKERS)
 
 
-def _parallel_exp(a: np.ndarray, factor: np.float32) -> np.ndarray:
+def _parallel_exp(a: np.ndarray, factor: np.floating) -> np.ndarray:
     """exp(a * factor) in place, row blocks on every core (numpy releases the GIL)."""
-    blocks = np.array_split(np.arange(len(a)), _POOL._max_workers)
+    blocks = np.array_split(np.arange(len(a)), WORKERS)
 
     def one(rows: np.ndarray) -> None:
         part = a[rows[0] : rows[-1] + 1]
@@ -133,8 +134,8 @@ def cpd_nonrigid(
         # E-step: posterior of mixture component m for point n (float32: the heavy part)
         k_mn = _parallel_exp(_sqdist(t.astype(np.float32), x32), np.float32(-0.5 / sigma2))
         c = (2 * np.pi * sigma2) ** (d / 2) * w / (1 - w) * m / n
-        den = k_mn.sum(0) + c
-        p = k_mn / den
+        den = k_mn.sum(0) + np.float32(c)
+        p = np.divide(k_mn, den, out=k_mn)
         p1, pt1, px = p.sum(1, dtype=float), p.sum(0, dtype=float), (p @ x32).astype(float)
         np_ = p1.sum()
         # M-step (low-rank Woodbury): W = (dP G + s I)^-1 (PX - dP Y), s = lambda sigma^2
