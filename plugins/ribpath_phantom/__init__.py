@@ -125,6 +125,7 @@ def run_patient(inputs: Mapping[str, Any], p: PatientParams) -> dict[str, Any]:
             temporal_offset_s=p.temporal_offset_ms / 1000,
             noise_mm=p.tracking_noise_mm,
             noise_deg=p.tracking_noise_deg,
+            tracking_rng=np.random.default_rng([p.seed, 4]),
         )
         nodes += [
             Node("sweep", "sweep", sim.sweep, "patient"),

@@ -33,11 +33,16 @@ def simulate_sweep(
     noise_mm: float = 0.0,
     noise_deg: float = 0.0,
     probe: Probe | None = None,
+    tracking_rng: np.random.Generator | None = None,
 ) -> SimulatedSweep:
-    """Scan ``anatomy`` (posed by ``pose`` in the robot frame) with ``frames`` frames."""
+    """Scan ``anatomy`` (posed by ``pose`` in the robot frame) with ``frames`` frames.
+
+    ``rng`` draws the images (settings, speckle), ``tracking_rng`` the tracking noise, so turning
+    the noise on or off leaves the images as they were."""
     probe = probe or Probe()
+    track = tracking_rng or np.random.default_rng(0)
     acq = acquire(
-        anatomy, pose, probe, frames, rng, pressure_mm, temporal_offset_s, noise_mm, noise_deg
+        anatomy, pose, probe, frames, track, pressure_mm, temporal_offset_s, noise_mm, noise_deg
     )
     settings = Settings.sample(rng)
     n = len(acq.timestamps)

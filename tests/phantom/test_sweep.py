@@ -139,3 +139,21 @@ def test_same_seed_same_frames():
     b = run_source(reg, "phantom.patient", values).get("sweep").data
     assert np.array_equal(a.frames, b.frames)
     assert np.array_equal(a.image_to_reference, b.image_to_reference)
+
+
+def test_tracking_noise_and_temporal_offset_change_only_the_recorded_poses():
+    reg = Registry(only={"ribpath_phantom"})
+    base = {"seed": 4, "frames": 30, "tracking_noise_mm": 0, "tracking_noise_deg": 0}
+    clean = run_source(reg, "phantom.patient", base).get("sweep").data
+    noisy = run_source(reg, "phantom.patient", {**base, "tracking_noise_mm": 0.2}).get("sweep").data
+    late = run_source(reg, "phantom.patient", {**base, "temporal_offset_ms": 10}).get("sweep").data
+    assert np.array_equal(noisy.frames, clean.frames)  # the images do not change
+    jitter = np.linalg.norm(
+        noisy.image_to_reference[:, :3, 3] - clean.image_to_reference[:, :3, 3], axis=1
+    )
+    assert 0.1 < np.sqrt(np.mean(jitter**2)) / np.sqrt(3) < 0.35
+    speed = float(clean.meta["ribpath_SpeedMmPerS"])
+    lag = np.linalg.norm(
+        late.image_to_reference[1:-4, :3, 3] - clean.image_to_reference[1:-4, :3, 3], axis=1
+    )
+    assert np.median(lag) == pytest.approx(0.01 * speed, rel=0.15)
