@@ -26,7 +26,7 @@ from ribpath.scene import DisplacementFieldTransform, LinearTransform
 
 class NicpParams(Params):
     stiffness: tuple[float, ...] = Field(
-        (50.0, 20.0, 8.0, 3.0, 1.0), description="stiffness schedule, high (rigid) to low"
+        (20.0, 8.0, 3.0, 1.0, 0.5, 0.2), description="stiffness schedule, high (rigid) to low"
     )
     steps_per_stiffness: int = Field(3, ge=1, le=50, description="correspondence updates each")
     neighbours: int = Field(8, ge=2, le=32, description="k of the template's kNN graph")
@@ -43,7 +43,19 @@ def _subsample(points: np.ndarray, count: int) -> np.ndarray:
 
 
 def nicp(moving: np.ndarray, fixed: np.ndarray, p: NicpParams) -> tuple[np.ndarray, np.ndarray]:
-    """Graph nodes and their displaced positions."""
+    """Graph nodes and their displaced positions (mm).
+
+    Coordinates are centred on the template and scaled to unit RMS radius first, so the affine
+    parts are well conditioned and the stiffness schedule means the same for any cloud size or
+    position (a robot frame puts the chest half a metre from the origin).
+    """
+    centre = moving.mean(0)
+    scale = float(np.sqrt(((moving - centre) ** 2).sum(1).mean())) or 1.0
+    nodes, moved = _nicp((moving - centre) / scale, (fixed - centre) / scale, p, p.gate_mm / scale)
+    return nodes * scale + centre, moved * scale + centre
+
+
+def _nicp(moving: np.ndarray, fixed: np.ndarray, p: NicpParams, gate: float):
     nodes = moving[_subsample(moving, p.max_points)]
     n = len(nodes)
     _, nb = cKDTree(nodes).query(nodes, k=min(p.neighbours + 1, n))
@@ -73,7 +85,7 @@ def nicp(moving: np.ndarray, fixed: np.ndarray, p: NicpParams) -> tuple[np.ndarr
         for _ in range(p.steps_per_stiffness):
             current = data_d @ x
             dist, idx = tree.query(current, workers=-1)
-            w = (dist < p.gate_mm).astype(float)
+            w = (dist < gate).astype(float)
             wd = sp.diags(w) @ data_d
             a = sp.vstack([alpha * smooth, wd]).tocsc()
             b = np.vstack([np.zeros((4 * e, 3)), w[:, None] * fixed[idx]])
