@@ -11,7 +11,6 @@ from ribpath.pipeline import Runner, load_pipeline, run_source, run_summary
 from ribpath.registry import Registry
 from ribpath.render.report import write_report
 from ribpath.scene import Scene
-from ribpath.stages import CHAIN
 
 TEMPLATE_SOURCE, PATIENT_SOURCE = "phantom.template", "phantom.patient"
 # the demo's data: template seed 1; patient seed 2 with a short sweep so the demo stays quick
@@ -40,7 +39,8 @@ def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
         if step.method not in registry.methods:
             break
         available.append(step.stage)
-    missing = [s for s in CHAIN if s not in available]
+    absent = [st.stage for st in config.steps if st.method not in registry.methods]
+    waiting = [st.stage for st in config.steps if st.stage not in available + absent]
     with console.status("making phantom template and patient"):
         template = _source(registry, TEMPLATE_SOURCE, out / "template")
         patient = (
@@ -58,8 +58,10 @@ def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
             runner.run(scene, out / "scene")
     else:
         scene.save(out / "scene")
-    if missing:
-        console.print(f"not installed yet, skipped: {', '.join(missing)}")
+    if absent:
+        console.print(f"not installed yet: {', '.join(absent)}")
+    if waiting:
+        console.print(f"installed but waiting for an earlier stage: {', '.join(waiting)}")
     report = write_report(scene, registry, out / "report.html", title="ribpath demo")
     err = run_summary(scene).get("path_error_mm")
     line = f"mean path error {err['mean']:.2f} mm" if err else "no path error (chain incomplete)"
