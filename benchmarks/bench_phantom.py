@@ -1,4 +1,5 @@
-"""Time to generate a phantom template (anatomy, CT, ground truth, files), per sub-step.
+"""Time to generate a phantom template (anatomy, CT, ground truth, files), per sub-step, and the
+CT's median HU per structure (docs/phantom.md, "CT values").
 
 python benchmarks/bench_phantom.py [--spacing 1.0] [--seed 1]
 """
@@ -12,6 +13,7 @@ import tempfile
 import time
 
 import numpy as np
+import SimpleITK as sitk
 
 from ribpath.scene import Node, Scene
 from ribpath_phantom import make_anatomy
@@ -55,6 +57,18 @@ def main() -> None:
     for k, v in times.items():
         print(f"| {k} | {v:.2f} |")
     print(f"| **total** | **{total:.2f}** |")
+    hu, lab = sitk.GetArrayFromImage(ct), sitk.GetArrayFromImage(labels)
+    names = label_names()
+    groups = {
+        "cartilage": [k for k, n in names.items() if n.startswith("cartilage_")],
+        "ribs": [k for k, n in names.items() if n.startswith("rib_")],
+        "sternum": [k for k, n in names.items() if n == "sternum"],
+        "muscle": [k for k, n in names.items() if n == "muscle"],
+    }
+    print(
+        "median HU: "
+        + ", ".join(f"{g} {np.median(hu[np.isin(lab, ks)]):.0f}" for g, ks in groups.items())
+    )
 
 
 if __name__ == "__main__":

@@ -116,30 +116,17 @@ def cmd_run(args: argparse.Namespace, registry: Registry) -> int:
 
 def cmd_register(args: argparse.Namespace, registry: Registry) -> int:
     from ribpath.inputs import read_points
-    from ribpath.pipeline import jsonable, parse_value
+    from ribpath.pipeline import jsonable, parse_sets
     from ribpath.scene import Node, Provenance, Scene
 
     method = registry.method(args.method, stage="registration")
-    values = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise RibpathError(f"--set {item!r}: expected PARAM=VALUE")
-        values[key.strip()] = parse_value(value.strip())
-    params = registry.make_params(method, values, "register")
+    params = registry.make_params(method, parse_sets(args.set), "register")
     moving, fixed = read_points(args.moving), read_points(args.fixed)
     with console.status(f"registering with {method.id}"):
         out, seconds = registry.run_method(
             method, {"moving": moving, "fixed": fixed}, params, "register"
         )
-    prov = Provenance(
-        method=method.id,
-        plugin=method.plugin,
-        version=method.version,
-        params=params.model_dump(mode="json"),
-        seconds=seconds,
-        inputs=["moving", "fixed"],
-    )
+    prov = Provenance.of(method, params, seconds, ["moving", "fixed"])
     meta = {"from": "template", "to": "patient"}
     scene = Scene(
         [

@@ -26,6 +26,14 @@ def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = 
     return m
 
 
+def check_cloud(points: np.ndarray, name: str, minimum: int) -> None:
+    """Refuse a cloud a method cannot use: too few points, or NaN/infinite coordinates."""
+    if len(points) < minimum:
+        raise ValueError(f"{name} cloud has {len(points)} points; needs at least {minimum}")
+    if not np.all(np.isfinite(points)):
+        raise ValueError(f"{name} cloud holds NaN or infinite coordinates")
+
+
 def pca_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centroid, principal axes (rows, by decreasing variance, right-handed) and variances."""
     pts = np.asarray(points, float)

@@ -94,6 +94,17 @@ def parse_value(text: str) -> Any:
         return text
 
 
+def parse_sets(items: list[str]) -> dict[str, Any]:
+    """``--set PARAM=VALUE`` items of one method as ``{param: value}``."""
+    values = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise RibpathError(f"--set {item!r}: expected PARAM=VALUE")
+        values[key.strip()] = parse_value(value.strip())
+    return values
+
+
 def apply_overrides(
     config: PipelineConfig, sets: Iterable[str] = (), methods: dict[str, str] | None = None
 ) -> PipelineConfig:
@@ -203,14 +214,7 @@ class Runner:
                 )
         self.on_step(s.step, method.id)
         outputs, seconds = self.registry.run_method(method, inputs, planned.params, s.step)
-        provenance = Provenance(
-            method=method.id,
-            plugin=method.plugin,
-            version=method.version,
-            params=planned.params.model_dump(mode="json"),
-            seconds=seconds,
-            inputs=used,
-        )
+        provenance = Provenance.of(method, planned.params, seconds, used)
         made = []
         extra_meta = outputs.get("meta", {})
         new_nodes = list(outputs.get("nodes", [])) if stage.name == "source" else []
@@ -263,13 +267,7 @@ def run_source(
     nodes = out.get("nodes")
     if not isinstance(nodes, list) or not all(isinstance(n, Node) for n in nodes):
         raise PipelineError(f"source '{method_id}' must return {{'nodes': [Node, ...]}}")
-    prov = Provenance(
-        method=method.id,
-        plugin=method.plugin,
-        version=method.version,
-        params=params.model_dump(mode="json"),
-        seconds=seconds,
-    )
+    prov = Provenance.of(method, params, seconds)
     for node in nodes:
         node.provenance = prov
     return Scene(nodes)

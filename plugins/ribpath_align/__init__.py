@@ -19,7 +19,7 @@ import open3d as o3d
 from pydantic import Field
 
 from ribpath import Method, Params, hookimpl
-from ribpath.geometry import kabsch, nearest_distances, pca_frame
+from ribpath.geometry import check_cloud, kabsch, nearest_distances, pca_frame
 from ribpath.scene import LinearTransform, label_names
 
 reg = o3d.pipelines.registration
@@ -54,9 +54,8 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
     moving = np.asarray(moving_poly.points, float)
     fixed = np.asarray(fixed_poly.points, float)
-    for name, pts in (("moving", moving), ("fixed", fixed)):
-        if len(pts) < 10 or not np.all(np.isfinite(pts)):
-            raise ValueError(f"{name} cloud needs at least 10 finite points, has {len(pts)}")
+    check_cloud(moving, "moving", 10)
+    check_cloud(fixed, "fixed", 10)
     a, b = _thin(moving, p.max_points), _thin(fixed, p.max_points)
     ca, axes_a, _ = pca_frame(a)
     cb, axes_b, _ = pca_frame(b)

@@ -73,19 +73,19 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
         return []
     from ribpath.render.report import ReportSection
 
-    from .figures import overlay_slices, render_extraction
+    from .figures import overlay_slices
 
     step = next((s for s in scene.meta.get("steps", []) if s.get("stage") == "ct_extraction"), {})
     metrics = step.get("metrics") or {}
     diag = step.get("diagnostics") or {}
     rows = [{"measure": k, "value": v} for k, v in {**metrics, **diag}.items()]
-    mesh = scene.get("bone_mesh").data if "bone_mesh" in scene else None
     cloud = scene.get("cartilage_points").data
     return [
         ReportSection(
             title="CT extraction (ct.threshold)",
-            text="Bone mesh with the cartilage point cloud P_ct by label; P_ct over CT slices.",
+            text="P_ct by label over CT slices (the template frame's 3-D view above shows it "
+            "with the bone mesh).",
             table=rows or None,
-            figures=[render_extraction(mesh, cloud), overlay_slices(scene.get("ct").data, cloud)],
+            figures=[overlay_slices(scene.get("ct").data, cloud)],
         )
     ]

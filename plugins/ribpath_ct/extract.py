@@ -203,9 +203,8 @@ def _cartilages(smooth, sternum, cage, small_bone, p, h, rim):
         side = "L" if xx.mean() > st_x else "R"  # LPS: +x is the patient's left
         sides[side].append((float(zz.mean()), int(c)))
     labels = np.zeros(smooth.shape, np.uint8)
-    labels[comp > 0] = 0
     found: dict[str, int] = {}
-    diag: dict[str, Any] = {"sternal_angle_z_mm": 0.0}
+    diag: dict[str, Any] = {}
     grow = window | small_bone
     for side, items in sides.items():
         items.sort(reverse=True)  # superior first

@@ -1,4 +1,4 @@
-"""Pictures for the CT extraction's report section (off-screen)."""
+"""P_ct over CT slices for the CT extraction's report section (off-screen)."""
 
 from __future__ import annotations
 
@@ -13,32 +13,6 @@ import pyvista as pv
 import SimpleITK as sitk
 
 from ribpath.render.views import PALETTE
-from ribpath.scene import label_names
-
-
-def render_extraction(mesh: pv.PolyData | None, cloud: pv.PolyData) -> bytes:
-    """Anterior view of the bone mesh and the labelled P_ct."""
-    plotter = pv.Plotter(off_screen=True, window_size=[800, 640])
-    plotter.set_background("white")
-    if mesh is not None:
-        plotter.add_mesh(mesh, color="#e8dcc4", opacity=0.5)
-    for value, name in label_names(cloud).items():
-        part = cloud.extract_points(cloud.point_data["label"] == value)
-        plotter.add_mesh(
-            part,
-            color=PALETTE[value % len(PALETTE)],
-            point_size=4,
-            render_points_as_spheres=True,
-            label=name,
-        )
-    plotter.add_legend(bcolor="white", face="circle", size=(0.18, 0.3))
-    plotter.view_vector((0, -1, 0), viewup=(0, 0, 1))
-    plotter.reset_camera()
-    rgb = plotter.screenshot(return_img=True)
-    plotter.close()
-    buf = io.BytesIO()
-    plt.imsave(buf, rgb, format="png")
-    return buf.getvalue()
 
 
 def overlay_slices(ct: sitk.Image, cloud: pv.PolyData) -> bytes:

@@ -17,7 +17,6 @@ from pydantic import Field, field_validator
 from rich.console import Console
 
 from ribpath import Method, Params, hookimpl
-from ribpath.errors import RibpathError
 from ribpath.scene import Node
 
 from .anatomy import Anatomy, SmoothField, body_to_robot, label_names, sample_subject
@@ -157,18 +156,13 @@ def ribpath_methods() -> list[Method]:
 
 def _command(method_id: str):
     def handler(args: argparse.Namespace, registry: Any) -> int:
-        from ribpath.pipeline import parse_value, run_source
+        from ribpath.pipeline import parse_sets, run_source
 
-        values: dict[str, Any] = {"seed": args.seed}
-        if getattr(args, "spacing", None):
+        values: dict[str, Any] = {"seed": args.seed, **parse_sets(args.set)}
+        if args.spacing:
             values["spacing_mm"] = args.spacing
         if getattr(args, "frames", None) is not None:
             values["frames"] = args.frames
-        for item in args.set:
-            key, sep, value = item.partition("=")
-            if not sep:
-                raise RibpathError(f"--set {item!r}: expected PARAM=VALUE")
-            values[key.strip()] = parse_value(value.strip())
         with console.status(f"making {method_id} seed {args.seed}"):
             scene = run_source(registry, method_id, values, f"phantom {method_id.split('.')[1]}")
             scene.save(FsPath(args.output))

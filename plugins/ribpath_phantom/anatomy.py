@@ -424,7 +424,7 @@ class Anatomy:
         out = self.soft_labels(pts[:, 0], pts[:, 1], pts[:, 2])
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         for tube in self.paint_order():
-            box_lo, box_hi = tube.chunk_boxes()
+            box_lo, box_hi = tube.chunk_boxes
             hit = np.all((box_hi >= lo) & (box_lo <= hi), axis=1)
             if not hit.any():
                 continue

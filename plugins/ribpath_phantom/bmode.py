@@ -235,6 +235,9 @@ def _reverberations(echo_re, echo_im, lung, re, im) -> None:
     echo_im += haze * im
 
 
+_POOL = ThreadPoolExecutor(max_workers=os.cpu_count() or 1)
+
+
 def label_frames(anatomy: Anatomy, probe: Probe, image_to_body: np.ndarray) -> np.ndarray:
     """Labels (N, H, L) along the L scanlines of every frame (frames in parallel threads:
     the heavy numpy and KD-tree work releases the GIL)."""
@@ -244,6 +247,5 @@ def label_frames(anatomy: Anatomy, probe: Probe, image_to_body: np.ndarray) -> n
         pts = frame_points(probe, image_to_body[i], anatomy)
         out[i] = anatomy.labels_at(pts.reshape(-1, 3)).reshape(out.shape[1:])
 
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        list(pool.map(one, range(len(image_to_body))))
+    list(_POOL.map(one, range(len(image_to_body))))
     return out

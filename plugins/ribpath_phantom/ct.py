@@ -41,7 +41,7 @@ def _paint_tubes(
     flat_labels, flat_hu = labels.reshape(-1), hu.reshape(-1)
     for tube in anatomy.paint_order():
         boxes = []
-        for lower, upper in tube.chunks():
+        for lower, upper in zip(*tube.chunk_boxes, strict=True):
             i0 = np.clip(np.floor((lower - lo) / step).astype(int), 0, shape[::-1] - 1)
             i1 = np.clip(np.ceil((upper - lo) / step).astype(int) + 1, 0, shape[::-1])
             ii = np.ix_(np.arange(i0[2], i1[2]), np.arange(i0[1], i1[1]), np.arange(i0[0], i1[0]))

@@ -105,9 +105,6 @@ class Acquisition:
     image_to_body: np.ndarray  # (N, 4, 4) true pose of each image, deformed body frame
     image_to_reference: np.ndarray  # (N, 4, 4) recorded (tracked) pose, robot frame
     timestamps: np.ndarray  # (N,) s
-    robot_times: np.ndarray  # (M,) s
-    probe_to_reference: np.ndarray  # (M, 4, 4) robot poses
-    line_index: np.ndarray  # (N,) which line each frame belongs to
     speed_mm_s: float
 
 
@@ -128,9 +125,9 @@ def acquire(
     speed = total / (frames / IMAGE_FPS)
     counts = np.diff(np.round(np.cumsum([0] + [ln.length for ln in lines]) / total * frames))
     i2p = probe.image_to_probe()
-    true_poses, rec, stamps, r_times, r_poses, which = [], [], [], [], [], []
+    true_poses, rec, stamps = [], [], []
     t0 = 0.0
-    for j, (line, n) in enumerate(zip(lines, counts.astype(int), strict=True)):
+    for line, n in zip(lines, counts.astype(int), strict=True):
         duration = line.length / speed
         rt = np.arange(0.0, duration + 1.5 / ROBOT_HZ, 1.0 / ROBOT_HZ)
         # the skin is found every 0.5 mm along the line; robot poses interpolate between
@@ -148,9 +145,6 @@ def acquire(
         true_poses.append(_interpolate(rt, probe_body, it) @ i2p)
         rec.append(_interpolate(rt, robot, np.clip(it + temporal_offset_s, 0, rt[-1])) @ i2p)
         stamps.append(t0 + it)
-        r_times.append(t0 + rt)
-        r_poses.append(robot)
-        which.append(np.full(n, j))
         t0 += rt[-1] + 2.0  # the robot takes 2 s to move to the next line
     recorded = np.concatenate(rec)
     if noise_mm or noise_deg:
@@ -159,9 +153,6 @@ def acquire(
         np.concatenate(true_poses),
         recorded,
         np.concatenate(stamps),
-        np.concatenate(r_times),
-        np.concatenate(r_poses),
-        np.concatenate(which),
         float(speed),
     )
 

@@ -7,7 +7,8 @@ and how far inside or outside is a given point (for voxelising the CT and labell
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -42,9 +43,6 @@ class Tube:
     half_thickness: np.ndarray
     exponent: float = 2.0
     cortical_mm: float = 0.0
-    foci: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # x, y, z, radius
-    _tree: cKDTree | None = field(default=None, repr=False)
-    _boxes: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     @classmethod
     def sweep(
@@ -78,7 +76,7 @@ class Tube:
             **kwargs,
         )
 
-    @property
+    @cached_property
     def arclength(self) -> np.ndarray:
         seg = np.linalg.norm(np.diff(self.centre, axis=0), axis=1)
         return np.concatenate([[0.0], np.cumsum(seg)])
@@ -117,10 +115,9 @@ class Tube:
         v = b * np.sign(sa) * np.abs(sa) ** e
         return c + u[..., None] * bin_ + v[..., None] * nrm
 
+    @cached_property
     def tree(self) -> cKDTree:
-        if self._tree is None:
-            self._tree = cKDTree(self.centre)
-        return self._tree
+        return cKDTree(self.centre)
 
     def locate(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Signed distance to the surface (negative inside, along the cross-section ray),
@@ -128,7 +125,7 @@ class Tube:
         pts = np.asarray(points, float)
         bound = self.max_radius + 3.0
         workers = -1 if len(pts) > 200_000 else 1
-        dist, idx = self.tree().query(pts, distance_upper_bound=bound, workers=workers)
+        dist, idx = self.tree.query(pts, distance_upper_bound=bound, workers=workers)
         signed = np.full(len(pts), np.inf)
         fraction = np.zeros(len(pts))
         angle = np.zeros(len(pts))
@@ -158,22 +155,10 @@ class Tube:
         angle[near] = np.arctan2(v / b, u / a)
         return signed, fraction, angle
 
-    def bounds(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
-        r = self.max_radius + margin
-        return self.centre.min(axis=0) - r, self.centre.max(axis=0) + r
-
+    @cached_property
     def chunk_boxes(self) -> tuple[np.ndarray, np.ndarray]:
-        """``chunks()`` as two (K, 3) arrays, computed once."""
-        if self._boxes is None:
-            boxes = self.chunks()
-            self._boxes = (np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]))
-        return self._boxes
-
-    def chunks(self, size: int = 40) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Bounding boxes (lower, upper) of consecutive runs of ``size`` samples."""
+        """Bounding boxes (lower, upper: two K x 3 arrays) of runs of 40 centreline samples,
+        grown by the section's radius: where a point can be inside the tube."""
         r = self.max_radius + 2.0
-        out = []
-        for start in range(0, len(self.centre), size):
-            seg = self.centre[start : start + size + 1]
-            out.append((seg.min(axis=0) - r, seg.max(axis=0) + r))
-        return out
+        runs = [self.centre[i : i + 41] for i in range(0, len(self.centre), 40)]
+        return np.array([c.min(0) - r for c in runs]), np.array([c.max(0) + r for c in runs])

@@ -10,10 +10,10 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import pyvista as pv
 from pydantic import Field
 
 from ribpath import Method, Params, hookimpl
+from ribpath.geometry import check_cloud
 from ribpath.scene import DisplacementFieldTransform, LinearTransform
 
 from .cpd import cpd_nonrigid, nearest_residual
@@ -38,11 +38,8 @@ class CpdParams(Params):
 
 def check_clouds(moving: np.ndarray, fixed: np.ndarray) -> str:
     """Refuse unusable clouds; return a warning for clouds that look like metres."""
-    for name, pts in (("moving", moving), ("fixed", fixed)):
-        if len(pts) < MIN_POINTS:
-            raise ValueError(f"{name} cloud has {len(pts)} points; CPD needs {MIN_POINTS}")
-        if not np.all(np.isfinite(pts)):
-            raise ValueError(f"{name} cloud holds NaN or infinite coordinates")
+    check_cloud(moving, "moving", MIN_POINTS)
+    check_cloud(fixed, "fixed", MIN_POINTS)
     extent = max(np.ptp(moving, axis=0).max(), np.ptp(fixed, axis=0).max())
     if extent < 5.0:
         message = (
@@ -84,11 +81,8 @@ def run_cpd(inputs: Mapping[str, Any], p: CpdParams) -> dict[str, Any]:
             },
         )
         iterations, sigma2 = fit.iterations, fit.sigma2
-    out_poly = pv.PolyData(moved)
-    for name in inputs["moving"].point_data:
-        out_poly.point_data[name] = inputs["moving"].point_data[name]
-    for name in inputs["moving"].field_data:
-        out_poly.field_data[name] = inputs["moving"].field_data[name]
+    out_poly = inputs["moving"].copy()  # keeps labels and other point/field arrays
+    out_poly.points = moved
     diagnostics: dict[str, Any] = {
         "iterations": iterations,
         "sigma2_mm2": float(sigma2),

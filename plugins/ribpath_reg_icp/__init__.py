@@ -7,7 +7,6 @@ from typing import Any, Literal
 
 import numpy as np
 import open3d as o3d
-import pyvista as pv
 from pydantic import Field
 
 from ribpath import Method, Params, hookimpl
@@ -72,11 +71,8 @@ def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
         ),
     )
     transform = LinearTransform(np.asarray(result.transformation))
-    moved = pv.PolyData(transform.apply(moving.points))
-    for name in moving.point_data:
-        moved.point_data[name] = moving.point_data[name]
-    for name in moving.field_data:
-        moved.field_data[name] = moving.field_data[name]
+    moved = moving.copy()  # keeps labels and other point/field arrays
+    moved.points = transform.apply(moving.points)
     return {
         "transform": transform,
         "moved": moved,

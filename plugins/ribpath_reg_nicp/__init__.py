@@ -14,13 +14,13 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import pyvista as pv
 import scipy.sparse as sp
 from pydantic import Field
 from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
 from ribpath import Method, Params, hookimpl
+from ribpath.geometry import check_cloud
 from ribpath.scene import DisplacementFieldTransform, LinearTransform
 
 
@@ -99,9 +99,8 @@ def run_nicp(inputs: Mapping[str, Any], p: NicpParams) -> dict[str, Any]:
     initial = inputs.get("initial") or LinearTransform.identity()
     moving0 = np.asarray(inputs["moving"].points, float)
     fixed = np.asarray(inputs["fixed"].points, float)
-    for name, pts in (("moving", moving0), ("fixed", fixed)):
-        if len(pts) < 10 or not np.all(np.isfinite(pts)):
-            raise ValueError(f"{name} cloud needs at least 10 finite points, has {len(pts)}")
+    check_cloud(moving0, "moving", 10)
+    check_cloud(fixed, "fixed", 10)
     moving = initial.apply(moving0)
     nodes, moved_nodes = nicp(moving, fixed, p)
     shift = moved_nodes - nodes
@@ -119,11 +118,8 @@ def run_nicp(inputs: Mapping[str, Any], p: NicpParams) -> dict[str, Any]:
     transform = DisplacementFieldTransform.from_function(
         deform, lower, upper, p.grid_mm, native={"nodes": nodes, "displacement": shift}
     )
-    out = pv.PolyData(moved)
-    for name in inputs["moving"].point_data:
-        out.point_data[name] = inputs["moving"].point_data[name]
-    for name in inputs["moving"].field_data:
-        out.field_data[name] = inputs["moving"].field_data[name]
+    out = inputs["moving"].copy()  # keeps labels and other point/field arrays
+    out.points = moved
     residual = float(cKDTree(fixed).query(moved, workers=-1)[0].mean())
     return {
         "transform": transform,

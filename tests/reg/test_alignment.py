@@ -47,5 +47,5 @@ def test_tiny_or_broken_clouds_are_refused(registry):
     good = pv.PolyData(np.random.default_rng(0).normal(size=(100, 3)) * 30)
     with pytest.raises(MethodError, match="at least 10"):
         _align(registry, pv.PolyData(np.zeros((3, 3))), good)
-    with pytest.raises(MethodError, match="finite"):
+    with pytest.raises(MethodError, match="NaN"):
         _align(registry, good, pv.PolyData(np.full((50, 3), np.nan)))

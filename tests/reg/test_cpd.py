@@ -91,7 +91,7 @@ def test_same_input_same_result_and_transform_survives_saving(registry, tmp_path
 @pytest.mark.parametrize(
     ("moving", "words"),
     [
-        (np.zeros((3, 3)), "needs 10"),
+        (np.zeros((3, 3)), "needs at least 10"),
         (np.full((50, 3), np.nan), "NaN"),
     ],
 )

@@ -22,6 +22,18 @@ class Provenance(BaseModel):
     seconds: float = 0.0
     inputs: list[str] = Field(default_factory=list)
 
+    @classmethod
+    def of(cls, method: Any, params: BaseModel, seconds: float, inputs: list[str] | None = None):
+        """Provenance of a node a ``Method`` made with ``params`` in ``seconds``."""
+        return cls(
+            method=method.id,
+            plugin=method.plugin,
+            version=method.version,
+            params=params.model_dump(mode="json"),
+            seconds=seconds,
+            inputs=list(inputs or []),
+        )
+
     def to_json(self) -> dict[str, Any]:
         return {**self.model_dump(mode="json"), "seconds": round(self.seconds, 6)}
 
