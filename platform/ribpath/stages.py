@@ -111,10 +111,11 @@ class SegmentationOutputs(Extras):
     classes: dict
 
 
-class CompoundingInputs(TypedDict):
+class CompoundingInputs(TypedDict, total=False):
     sweep: Sweep
     masks: Sweep
     classes: dict
+    gt_surface: pv.PolyData
 
 
 class CompoundingOutputs(Extras):
@@ -252,6 +253,7 @@ STAGES: dict[str, Stage] = {
                 "sweep": Port("sweep", "sweep", "patient"),
                 "masks": Port("us_masks", "sweep", "patient"),
                 "classes": Port("us_classes", "table"),
+                "gt_surface": Port("gt_cartilage_surface", "points", "patient", optional=True),
             },
             {
                 "volume": Port("us_volume", "image", "patient", optional=True),

@@ -141,8 +141,10 @@ def acquire(
         at_knots[:, :3, 3] = skin + pressure_mm * rot[:, :, 2]
         probe_body = _interpolate(knots * duration, at_knots, np.clip(rt, 0, duration))
         robot = pose @ probe_body
+        # rounding the frame counts can put the last frame a fraction of a frame past the end:
+        # the probe has stopped there
         it = (np.arange(n) + 0.5) / IMAGE_FPS
-        true_poses.append(_interpolate(rt, probe_body, it) @ i2p)
+        true_poses.append(_interpolate(rt, probe_body, np.minimum(it, rt[-1])) @ i2p)
         rec.append(_interpolate(rt, robot, np.clip(it + temporal_offset_s, 0, rt[-1])) @ i2p)
         stamps.append(t0 + it)
         t0 += rt[-1] + 2.0  # the robot takes 2 s to move to the next line

@@ -1,0 +1,178 @@
+"""The US cartilage point cloud P_us from a compounded volume (paper §IV-A-2).
+
+The cartilage channel's iso-surface at one half (sub-voxel), where the cartilage frames saw
+both sides of it, is Poisson-disk sampled; DBSCAN drops outlier clusters; the cloud is split
+into the patient's left and right groups, and the "fake sternum" (a rectangle joining the
+innermost cartilage ends of both groups) is added with label ``sternum``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+import pyvista as pv
+from scipy import ndimage
+from sklearn.cluster import DBSCAN
+
+from ribpath import DataError
+from ribpath.geometry import pca_frame
+from ribpath.scene import labelled_points
+
+from .reconstruct import Volume
+
+LEFT, RIGHT, STERNUM = 1, 2, 3
+FACING_COS = 0.5  # surface normals within 60 degrees of the probe direction face the probe
+NAMES = {LEFT: "left", RIGHT: "right", STERNUM: "sternum"}
+
+
+@dataclass
+class CloudReport:
+    surface_points: int
+    clusters: int
+    outlier_clusters: int
+    outlier_points: int
+    left_points: int
+    right_points: int
+    sternum_points: int
+
+
+def surface_points(vol: Volume, spacing_mm: float, seed: int, up: np.ndarray) -> np.ndarray:
+    """The probe-facing surface of the cartilage channel: its sub-voxel iso-surface, sampled
+    every ``spacing_mm``, where the outward normal is within 60 degrees of ``up`` (towards the
+    probe).
+
+    Masks follow the annotation protocol (the region from the cartilage's anterior surface to
+    the pleura), so only this face is cartilage surface; points next to voxels no cartilage
+    frame reached are dropped too (the surface there is the edge of the sweep)."""
+    inside = vol.cartilage >= 0.5
+    if not inside.any():
+        raise DataError("us_masks: no voxel is cartilage after compounding (empty masks?)")
+    known = (vol.cartilage_hits > 0) | vol.filled
+    box = tuple(
+        slice(max(0, s.start - 2), s.stop + 2)
+        for s in ndimage.find_objects(inside.astype(np.uint8))[0]
+    )
+    values = np.where(known[box], vol.cartilage[box], 0.0).astype(np.float32)
+    corner = vol.index_to_world(np.array([[s.start for s in box]]))[0]
+    grid = pv.ImageData(dimensions=values.shape[::-1], spacing=(vol.spacing,) * 3, origin=corner)
+    grid.point_data["c"] = values.ravel()
+    surf = grid.contour([0.5], scalars="c").triangulate().clean()
+    if surf.n_points < 10:
+        raise DataError("us_masks: the cartilage region is too small to give a surface")
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(surf.points), o3d.utility.Vector3iVector(surf.regular_faces)
+    )
+    o3d.utility.random.seed(seed)
+    n = max(20, int(surf.area / spacing_mm**2))
+    xyz = np.asarray(mesh.sample_points_poisson_disk(n, init_factor=3).points)
+    edge = ndimage.binary_dilation(~known[box], iterations=2)
+
+    def at(grid: np.ndarray, q: np.ndarray) -> np.ndarray:
+        idx = np.rint((q - corner) / vol.spacing).astype(int)[:, ::-1]
+        return grid[tuple(np.clip(idx, 0, np.array(values.shape) - 1).T)]
+
+    # outward normal = minus the gradient of the cartilage share; keep faces towards the probe
+    grad = np.stack(np.gradient(values), -1)[..., ::-1]  # (z, y, x, 3) in x y z order
+    g = at(grad, xyz)
+    outward = -g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
+    facing = outward @ up >= FACING_COS
+    return xyz[facing & ~at(edge, xyz)]
+
+
+def clean(points: np.ndarray, eps: float, min_samples: int, min_cluster: int):
+    """DBSCAN (paper: eps 8 mm, 16 samples); noise and clusters under ``min_cluster`` points go.
+    Returns the kept points, their cluster ids, and the counts removed."""
+    labels = DBSCAN(eps=eps, min_samples=min_samples).fit_predict(points)
+    ids, counts = np.unique(labels[labels >= 0], return_counts=True)
+    big = ids[counts >= min_cluster]
+    keep = np.isin(labels, big)
+    if not keep.any():
+        raise DataError(
+            f"compounding: DBSCAN (eps {eps} mm, {min_samples} samples) left no cluster of "
+            f"{min_cluster} points or more"
+        )
+    removed = len(ids) - len(big) + int((labels < 0).any())
+    return points[keep], labels[keep], removed, int((~keep).sum()), len(big)
+
+
+def split_sides(points: np.ndarray, clusters: np.ndarray, left_dir: np.ndarray) -> np.ndarray:
+    """LEFT or RIGHT per point: the first principal axis, signed towards ``left_dir``; the
+    midline at the widest gap between cluster centroids along it; each cluster goes whole to
+    the side of its centroid."""
+    axis = pca_frame(points)[1][0]
+    if np.dot(axis, left_dir) < 0:
+        axis = -axis
+    ids = np.unique(clusters)
+    proj = np.array([points[clusters == i].mean(0) @ axis for i in ids])
+    order = np.sort(proj)
+    if len(order) > 1:
+        gaps = np.diff(order)
+        mid = float(order[np.argmax(gaps)] + gaps.max() / 2)
+    else:
+        mid = float(np.median(points @ axis))
+    side = np.where(proj > mid, LEFT, RIGHT)
+    out = side[np.searchsorted(ids, clusters)]
+    if len(np.unique(out)) == 1:  # one cluster only: split its points at the median
+        out = np.where(points @ axis > np.median(points @ axis), LEFT, RIGHT)
+    return out
+
+
+def fake_sternum(points: np.ndarray, sides: np.ndarray, spacing_mm: float, band_mm: float = 5.0):
+    """Points of a rectangle joining the innermost cartilage of the two sides (paper §IV-A-2):
+    at each side the band ``band_mm`` deep from its inner end gives an edge (its extent along
+    the second principal axis, its mean depth); the rectangle spans the two edges."""
+    centre, axes, _ = pca_frame(points)  # rows: principal axes
+    local = (points - centre) @ axes.T
+    left_is_pos = local[sides == LEFT, 0].mean() > local[sides == RIGHT, 0].mean()
+    edges = []
+    for side, inner in (
+        ((LEFT, np.min), (RIGHT, np.max)) if left_is_pos else ((LEFT, np.max), (RIGHT, np.min))
+    ):
+        q = local[sides == side]
+        x0 = inner(q[:, 0])
+        band = q[np.abs(q[:, 0] - x0) <= band_mm]
+        edges.append((x0, band[:, 1].min(), band[:, 1].max(), band[:, 2].mean()))
+    (xa, ya0, ya1, za), (xb, yb0, yb1, zb) = edges
+    nu = max(2, int(abs(xb - xa) / spacing_mm) + 1)
+    nv = max(2, int(max(ya1 - ya0, yb1 - yb0) / spacing_mm) + 1)
+    u, v = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nv), indexing="ij")
+    x = xa + u * (xb - xa)
+    y = (ya0 + u * (yb0 - ya0)) + v * ((ya1 + u * (yb1 - ya1)) - (ya0 + u * (yb0 - ya0)))
+    z = za + u * (zb - za)
+    rect = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    return rect @ axes + centre
+
+
+def build_cloud(
+    vol: Volume,
+    spacing_mm: float,
+    eps: float,
+    min_samples: int,
+    min_cluster: int,
+    left_dir: np.ndarray,
+    up: np.ndarray,
+    seed: int,
+) -> tuple[pv.PolyData, CloudReport]:
+    """P_us with labels left / right / sternum, and what the cleaning removed."""
+    raw = surface_points(vol, spacing_mm, seed, up)
+    pts, clusters, removed, dropped, kept = clean(raw, eps, min_samples, min_cluster)
+    sides = split_sides(pts, clusters, left_dir)
+    parts, labels = [pts], [sides]
+    if (sides == LEFT).any() and (sides == RIGHT).any():
+        rect = fake_sternum(pts, sides, spacing_mm)
+        parts.append(rect)
+        labels.append(np.full(len(rect), STERNUM))
+    cloud = labelled_points(np.concatenate(parts), np.concatenate(labels), NAMES)
+    lab = np.concatenate(labels)
+    report = CloudReport(
+        len(raw),
+        kept,
+        removed,
+        dropped,
+        int((lab == LEFT).sum()),
+        int((lab == RIGHT).sum()),
+        int((lab == STERNUM).sum()),
+    )
+    return cloud, report

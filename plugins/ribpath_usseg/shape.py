@@ -1,0 +1,101 @@
+"""Anatomical plausibility of cartilage masks and the VAE's bank of valid latent vectors.
+
+A mask is plausible when it has no holes and no fragment much smaller than its largest region
+(Painchaud et al.'s criteria as the paper adapts them). The bank holds the latents of plausible
+training masks plus samples drawn from their kernel density and kept only when they decode to a
+plausible mask; an implausible mask is encoded, snapped to its nearest latent in the bank
+(KD-tree) and decoded.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.ndimage import binary_fill_holes, label
+from scipy.spatial import cKDTree
+from sklearn.neighbors import KernelDensity
+
+from .nets import MaskVAE
+
+MIN_FRAGMENT = 0.2  # a region under this fraction of the largest one is a fragment
+MAX_REGIONS = 4  # a frame crosses at most this many cartilages
+
+
+def plausible(mask: np.ndarray, min_pixels: int = 12) -> bool:
+    """One cartilage mask (h, w) bool: non-empty, no holes, no small fragments."""
+    if mask.sum() < min_pixels:
+        return False
+    if binary_fill_holes(mask).sum() != mask.sum():
+        return False
+    labels, n = label(mask)
+    if n > MAX_REGIONS:
+        return False
+    areas = np.bincount(labels.ravel())[1:]
+    return bool(areas.min() >= MIN_FRAGMENT * areas.max())
+
+
+def decode_masks(vae: MaskVAE, z: np.ndarray, batch: int = 512) -> np.ndarray:
+    """Binary masks (N, h, w) decoded from latents (N, d)."""
+    out = []
+    with torch.no_grad():
+        for s in range(0, len(z), batch):
+            logits = vae.decode(torch.from_numpy(z[s : s + batch]).float())
+            out.append((logits[:, 0] > 0).numpy())
+    return np.concatenate(out) if out else np.zeros((0, 1, 1), bool)
+
+
+def build_bank(
+    vae: MaskVAE,
+    latents: np.ndarray,
+    samples: int,
+    seed: int,
+    bandwidth: float | None = None,
+    progress=None,
+) -> tuple[np.ndarray, dict]:
+    """Valid latents: the plausible ones of ``latents`` plus ``samples`` new ones.
+
+    The target density is the paper's, f_p(z) x F(dec(z)) (f_p a Gaussian KDE of the training
+    latents, F = 1 for a plausible decode). Drawing proposals from f_p itself makes the
+    acceptance test F alone (K = 1), so no draw is spent on the density ratio."""
+    valid = latents[[plausible(m) for m in decode_masks(vae, latents)]]
+    if len(valid) < 2:  # an undertrained VAE: keep the training latents, say so
+        return latents.astype(np.float32), {"training_latents": len(latents), "undertrained": 1}
+    bw = bandwidth or float(valid.std(0).mean() * len(valid) ** (-1 / (valid.shape[1] + 4)))
+    kde = KernelDensity(bandwidth=bw).fit(valid)
+    rng = np.random.RandomState(seed)
+    kept, drawn = [valid], 0
+    while sum(len(k) for k in kept) - len(valid) < samples:
+        z = kde.sample(4096, random_state=rng).astype(np.float32)
+        drawn += len(z)
+        ok = np.array([plausible(m) for m in decode_masks(vae, z)])
+        kept.append(z[ok])
+        if progress:
+            progress(min(samples, sum(len(k) for k in kept) - len(valid)))
+        if drawn > 50 * samples:
+            break
+    bank = np.concatenate(kept)[: len(valid) + samples]
+    stats = {
+        "training_latents": len(latents),
+        "plausible_training": len(valid),
+        "drawn": drawn,
+        "accepted": len(bank) - len(valid),
+        "acceptance": (len(bank) - len(valid)) / max(drawn, 1),
+        "bandwidth": bw,
+    }
+    return bank.astype(np.float32), stats
+
+
+class Snapper:
+    """Nearest valid latent by KD-tree, then decode: the VAE post-processing step."""
+
+    def __init__(self, vae: MaskVAE, bank: np.ndarray) -> None:
+        self.vae = vae.eval()
+        self.bank = bank
+        self.tree = cKDTree(bank)
+
+    def __call__(self, masks: torch.Tensor) -> np.ndarray:
+        """Masks (N, 1, h, w) float at the VAE size -> snapped binary masks (N, h, w)."""
+        with torch.no_grad():
+            mu, _ = self.vae.encode(masks)
+        _, idx = self.tree.query(mu.numpy(), k=1)
+        return decode_masks(self.vae, self.bank[idx])

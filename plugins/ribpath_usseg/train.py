@@ -1,0 +1,334 @@
+"""Train every CUS-Net part from annotated sweeps, in the paper's order, and save the weights.
+
+Order: coarse DeepLabV3+ (Dice) and the U-Net baseline; the classifier on B-mode + coarse mask
+(class-balanced cross-entropy); the two fine networks on B-mode + CAM with the classifier's
+features (mixed: Dice; cartilage: (1 - alpha) Dice + alpha boundary loss, alpha 0.01 + 0.01 per
+epoch); the VAE on true cartilage masks (BCE + KL) and its bank of valid latents. Frames of the
+training subjects are split 6:2:2 (paper); the validation part drives the learning-rate halving
+and picks each part's best epoch.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .data import CARTILAGE, Frames, split, to_input, to_labels, to_target
+from .losses import boundary_loss, dice_loss, signed_distance, vae_loss
+from .nets import CONFIGS, Classifier, FineNet, MaskVAE, NetConfig, coarse_net, unet
+from .shape import build_bank
+from .weights import save_part
+
+Log = Callable[[dict[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Epochs and learning rates of each part (from scratch, so higher rates than the paper's
+    pretrained fine-tuning: see docs/usseg.md)."""
+
+    coarse: int = 14
+    unet: int = 10
+    classifier: int = 16
+    fine_mixed: int = 8
+    fine_cartilage: int = 14
+    vae: int = 40
+    lr: float = 1e-3
+    batch: int = 16
+    bank: int = 110_000
+
+    @classmethod
+    def scaled(cls, factor: float, bank: int | None = None) -> Schedule:
+        """All epoch counts times ``factor`` (at least 1): quick runs and tests."""
+        base = cls()
+        return cls(
+            *(
+                max(1, round(getattr(base, f) * factor))
+                for f in ("coarse", "unet", "classifier", "fine_mixed", "fine_cartilage", "vae")
+            ),
+            lr=base.lr,
+            batch=base.batch,
+            bank=base.bank if bank is None else bank,
+        )
+
+
+@dataclass
+class Prepared:
+    """Frames at network size, their targets and the split."""
+
+    x: torch.Tensor  # (N, 1, h, w)
+    bone: torch.Tensor  # (N, 1, h, w)
+    cart: torch.Tensor  # (N, 1, h, w)
+    labels: torch.Tensor  # (N, h, w) mask values 0-3
+    classes: torch.Tensor  # (N,)
+    vae_cart: torch.Tensor  # (N, 1, vh, vw)
+    parts: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def prepare(frames: Frames, cfg: NetConfig, seed: int) -> Prepared:
+    w, h = cfg.width, cfg.height
+    train, val, test = split(len(frames), seed)
+    return Prepared(
+        to_input(frames.images, w, h),
+        to_target(frames.masks > 0, w, h),
+        to_target(frames.masks == 1, w, h),
+        to_labels(frames.masks, w, h),
+        torch.from_numpy(frames.classes),
+        to_target(frames.masks == 1, cfg.vae_width, cfg.vae_height),
+        {"train": train, "val": val, "test": test},
+    )
+
+
+def augment(x: torch.Tensor, g: torch.Generator, *maps: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Random left-right flip (image and targets together) and gain / gamma of the image, the
+    variation between subjects and scanner settings a sweep shows."""
+    n = len(x)
+    flip = torch.rand(n, generator=g) < 0.5
+    gain = 0.75 + 0.5 * torch.rand(n, 1, 1, 1, generator=g)
+    gamma = 0.8 + 0.4 * torch.rand(n, 1, 1, 1, generator=g)
+    x = (x * gain).clamp(0, 1) ** gamma
+    out = [torch.where(flip.view(-1, *[1] * (x.dim() - 1)), x.flip(-1), x)]
+    for m in maps:
+        out.append(torch.where(flip.view(-1, *[1] * (m.dim() - 1)), m.flip(-1), m))
+    return tuple(out)
+
+
+def fit(
+    name: str,
+    model: nn.Module,
+    loss_on: Callable[[np.ndarray, int, bool], torch.Tensor],
+    train_idx: np.ndarray,
+    val_idx: np.ndarray,
+    epochs: int,
+    lr: float,
+    batch: int,
+    seed: int,
+    log: Log,
+) -> dict[str, Any]:
+    """Adam, learning rate halved when the validation loss stalls, best epoch kept.
+
+    ``loss_on(indices, epoch, training)`` returns the batch loss."""
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
+    rng = np.random.default_rng(seed)
+    best, best_state, history = np.inf, None, []
+    for epoch in range(epochs):
+        start = time.perf_counter()
+        model.train()
+        order = rng.permutation(train_idx)
+        losses = []
+        for s in range(0, len(order) - batch + 1 if len(order) >= batch else 1, batch):
+            opt.zero_grad()
+            loss = loss_on(order[s : s + batch], epoch, True)
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+        model.eval()
+        with torch.no_grad():
+            val = [
+                loss_on(val_idx[s : s + 64], epoch, False).item() * len(val_idx[s : s + 64])
+                for s in range(0, len(val_idx), 64)
+            ]
+        val_loss = sum(val) / max(len(val_idx), 1)
+        sched.step(val_loss)
+        row = {
+            "part": name,
+            "epoch": epoch + 1,
+            "train_loss": float(np.mean(losses)),
+            "val_loss": val_loss,
+            "lr": opt.param_groups[0]["lr"],
+            "seconds": time.perf_counter() - start,
+        }
+        history.append(row)
+        log(row)
+        if val_loss < best:
+            best = val_loss
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    model.eval()
+    return {"best_val_loss": best, "history": history}
+
+
+def _init_from_coarse(fine: FineNet, coarse: nn.Module) -> None:
+    """Start a fine network from the trained coarse one (paper: 'initialized the same as the
+    coarse segmentation network'); the CAM input channel starts at zero weight."""
+    src = {**{f"encoder.{k}": v for k, v in coarse.encoder.state_dict().items()}}
+    src.update({f"decoder.{k}": v for k, v in coarse.decoder.state_dict().items()})
+    src.update({f"head.{k}": v for k, v in coarse.segmentation_head.state_dict().items()})
+    own = fine.state_dict()
+    for k, v in src.items():
+        if k not in own:
+            continue
+        if own[k].shape == v.shape:
+            own[k] = v.clone()
+        elif v.dim() == 4 and own[k].shape[1] == 2 and v.shape[1] == 1:
+            own[k] = torch.cat([v, torch.zeros_like(v)], 1)
+    fine.load_state_dict(own)
+
+
+def _batched(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, n: int = 64):
+    with torch.no_grad():
+        return torch.cat([fn(x[s : s + n]) for s in range(0, len(x), n)])
+
+
+def train_all(
+    frames: Frames,
+    out: Path,
+    config: str = "lite",
+    seed: int = 0,
+    schedule: Schedule | None = None,
+    log: Log | None = None,
+) -> dict[str, Any]:
+    """Train all parts on ``frames``; write weights, ``config.json``, ``log.jsonl``."""
+    cfg = CONFIGS[config]
+    sch = schedule or Schedule()
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(seed)
+    logfile = (out / "log.jsonl").open("w")
+
+    def record(row: dict[str, Any]) -> None:
+        logfile.write(json.dumps(row) + "\n")
+        logfile.flush()
+        if log:
+            log(row)
+
+    d = prepare(frames, cfg, seed)
+    tr, va = d.parts["train"], d.parts["val"]
+    g = torch.Generator().manual_seed(seed)
+    summary: dict[str, Any] = {"config": cfg.to_dict(), "seed": seed, "frames": len(frames)}
+    started = time.perf_counter()
+
+    # 1. coarse segmentation: all bone
+    torch.manual_seed(seed + 1)
+    coarse = coarse_net(cfg)
+
+    def coarse_loss(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
+        x, y = d.x[i], d.bone[i]
+        if training:
+            x, y = augment(x, g, y)
+        return dice_loss(coarse(x), y)
+
+    summary["coarse"] = fit(
+        "coarse", coarse, coarse_loss, tr, va, sch.coarse, sch.lr, sch.batch, seed, record
+    )
+    save_part(out, "coarse", coarse)
+
+    # the U-Net baseline: per-pixel classes, cross-entropy + Dice of the bones
+    torch.manual_seed(seed + 2)
+    base = unet(cfg)
+
+    def unet_loss(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
+        x, y = d.x[i], d.labels[i]
+        if training:
+            x, y = augment(x, g, y)
+        logits = base(x)
+        fg = torch.logsumexp(logits[:, 1:], 1, keepdim=True) - logits[:, :1]
+        return F.cross_entropy(logits, y) + dice_loss(fg, (y > 0).float()[:, None])
+
+    summary["unet"] = fit(
+        "unet", base, unet_loss, tr, va, sch.unet, sch.lr, sch.batch, seed, record
+    )
+    save_part(out, "unet", base)
+
+    # 2. classifier on B-mode + coarse mask, classes balanced
+    coarse_mask = (_batched(coarse, d.x) > 0).float()
+    torch.manual_seed(seed + 3)
+    clf = Classifier(cfg)
+    counts = torch.bincount(d.classes[tr], minlength=5).float().clamp_min(1)
+    weight = counts.sum() / (len(counts) * counts)
+
+    def clf_loss(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
+        x, m = d.x[i], coarse_mask[i]
+        if training:
+            x, m = augment(x, g, m)
+        return F.cross_entropy(clf(torch.cat([x, m], 1))[0], d.classes[i], weight=weight)
+
+    summary["classifier"] = fit(
+        "classifier", clf, clf_loss, tr, va, sch.classifier, sch.lr, sch.batch, seed, record
+    )
+    save_part(out, "classifier", clf)
+    for p in clf.parameters():
+        p.requires_grad_(False)
+
+    # 3. fine networks on B-mode + CAM, fused with the classifier's features
+    size = (cfg.height, cfg.width)
+
+    def fine_inputs(x: torch.Tensor, m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            logits, feats = clf(torch.cat([x, m], 1))
+            cam = clf.cam(feats, logits.argmax(1), size)
+        return torch.cat([x, cam], 1), feats
+
+    dist = torch.from_numpy(signed_distance(d.cart.numpy()))
+    for part, target, idx_tr, idx_va, epochs in (
+        ("fine_mixed", d.bone, tr, va, sch.fine_mixed),
+        (
+            "fine_cartilage",
+            d.cart,
+            tr[d.classes[tr] == CARTILAGE],
+            va[d.classes[va] == CARTILAGE],
+            sch.fine_cartilage,
+        ),
+    ):
+        torch.manual_seed(seed + 4)
+        fine = FineNet(cfg, clf.features)
+        _init_from_coarse(fine, coarse)
+        boundary = part == "fine_cartilage"
+
+        def fine_loss(i, epoch, training, fine=fine, target=target, boundary=boundary):
+            x, m, y, dm = d.x[i], coarse_mask[i], target[i], dist[i]
+            if training:
+                x, m, y, dm = augment(x, g, m, y, dm)
+            inp, feats = fine_inputs(x, m)
+            logits = fine(inp, feats)
+            if not boundary:
+                return dice_loss(logits, y)
+            alpha = min(0.01 * (epoch + 1), 1.0)
+            return (1 - alpha) * dice_loss(logits, y) + alpha * boundary_loss(logits, dm)
+
+        summary[part] = fit(
+            part, fine, fine_loss, idx_tr, idx_va, epochs, sch.lr, sch.batch, seed, record
+        )
+        save_part(out, part, fine)
+
+    # 4. VAE on the true cartilage masks of cartilage frames, then the bank of valid latents
+    torch.manual_seed(seed + 5)
+    vae = MaskVAE(cfg)
+    cart_tr = tr[(d.classes[tr] == CARTILAGE).numpy()]
+    cart_va = va[(d.classes[va] == CARTILAGE).numpy()]
+    gv = torch.Generator().manual_seed(seed + 6)
+
+    def vae_step(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
+        y = d.vae_cart[i]
+        if training:
+            (y,) = augment(torch.zeros_like(y), g, y)[1:]
+        logits, mu, logvar = vae(y, gv if training else None)
+        return vae_loss(logits, y, mu, logvar)
+
+    summary["vae"] = fit("vae", vae, vae_step, cart_tr, cart_va, sch.vae, sch.lr, 32, seed, record)
+    with torch.no_grad():
+        latents = vae.encode(d.vae_cart[np.concatenate([cart_tr, cart_va])])[0].numpy()
+
+    def bank_progress(k: int) -> None:
+        record({"part": "vae_bank", "accepted": k})
+
+    bank, stats = build_bank(vae, latents, sch.bank, seed, progress=bank_progress)
+    summary["vae_bank"] = stats
+    save_part(out, "vae", vae, extra={"bank": torch.from_numpy(bank)})
+
+    summary["seconds"] = time.perf_counter() - started
+    summary["schedule"] = asdict(sch)
+    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict()}, indent=1) + "\n")
+    (out / "training.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    logfile.close()
+    return summary

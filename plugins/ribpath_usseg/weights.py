@@ -1,0 +1,74 @@
+"""Weights on disk: one safetensors file per part, and the config that rebuilds the modules.
+
+safetensors holds tensors only (no pickled code), so a weights folder from anywhere is safe to
+load. The shipped ``lite`` weights live in this package's ``weights/lite`` folder.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from ribpath import DataError
+
+from .nets import NetConfig
+
+SHIPPED = Path(__file__).parent / "weights" / "lite"
+PARTS = ("coarse", "unet", "classifier", "fine_mixed", "fine_cartilage", "vae")
+
+
+def save_part(
+    folder: Path, name: str, model: nn.Module, extra: dict[str, torch.Tensor] | None = None
+) -> Path:
+    """Write ``folder/name.safetensors`` (written to a temporary name first, then renamed)."""
+    tensors = {k: _stored(v.detach()) for k, v in model.state_dict().items()}
+    tensors.update({f"extra.{k}": _stored(v) for k, v in (extra or {}).items()})
+    path = folder / f"{name}.safetensors"
+    tmp = path.with_suffix(".tmp")
+    save_file(tensors, str(tmp))
+    tmp.replace(path)
+    return path
+
+
+def _stored(t: torch.Tensor) -> torch.Tensor:
+    """Floating tensors are kept in half precision (half the size; CUS-Net's masks and
+    classes are unchanged by it, docs/usseg.md)."""
+    return (t.half() if t.is_floating_point() else t).contiguous()
+
+
+def load_config(folder: Path) -> NetConfig:
+    path = folder / "config.json"
+    if not path.is_file():
+        raise DataError(f"{folder}: not a weights folder (no config.json)")
+    try:
+        return NetConfig.from_dict(json.loads(path.read_text())["config"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise DataError(f"{path}: not a CUS-Net config ({e})") from None
+
+
+def load_part(folder: Path, name: str, model: nn.Module) -> dict[str, torch.Tensor]:
+    """Load ``name`` into ``model``; return the extra tensors stored beside the weights."""
+    path = folder / f"{name}.safetensors"
+    if not path.is_file():
+        raise DataError(f"{path}: missing (train with 'ribpath train usseg')")
+    try:
+        tensors = load_file(str(path))
+    except Exception as e:  # safetensors raises its own error types
+        raise DataError(f"{path}: not a safetensors file ({e})") from None
+    extra = {k[6:]: v for k, v in tensors.items() if k.startswith("extra.")}
+    own = model.state_dict()
+    state = {
+        k: v.to(own[k].dtype) if k in own else v
+        for k, v in tensors.items()
+        if not k.startswith("extra.")
+    }
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        first = str(e).splitlines()[0]
+        raise DataError(f"{path}: weights do not fit the config ({first})") from None
+    return extra
