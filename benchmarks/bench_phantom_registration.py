@@ -40,7 +40,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=10)
     ap.add_argument("--poses", type=int, default=50)
-    ap.add_argument("--methods", default="registration.icp,registration.nicp,registration.cpd")
+    ap.add_argument(
+        "--methods",
+        default="registration.icp,registration.nicp,registration.cpd,registration.dense-graph",
+    )
     args = ap.parse_args()
     reg = Registry(
         only={
@@ -49,6 +52,7 @@ def main() -> None:
             "ribpath_reg_icp",
             "ribpath_reg_nicp",
             "ribpath_reg_cpd",
+            "ribpath_reg_dense_graph",
         }
     )
     align = reg.method("alignment.sternum-pca")

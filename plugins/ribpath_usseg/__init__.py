@@ -182,7 +182,7 @@ def _train(args: argparse.Namespace, registry: Any) -> int:
                 f"val {row['val_loss']:.4f}  lr {row['lr']:.2g}  {row['seconds']:.0f} s"
             )
 
-    summary = train_all(frames, out, args.config, args.seed, schedule, show)
+    summary = train_all(frames, out, args.config, args.seed, schedule, show, args.resume)
     console.print(f"trained in {summary['seconds']:.0f} s; weights in {out}")
     if test is not None:
         metrics = evaluate(out, test, args.seed)
@@ -201,6 +201,9 @@ def ribpath_cli(commands: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--epochs-scale", type=float, default=1.0, help="scale every epoch count")
     p.add_argument("--bank", type=int, default=110_000, help="VAE latents to sample")
+    p.add_argument(
+        "--resume", action="store_true", help="load the parts already in OUTPUT, train the rest"
+    )
 
 
 @hookimpl

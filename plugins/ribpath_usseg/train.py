@@ -1,9 +1,10 @@
 """Train every CUS-Net part from annotated sweeps, in the paper's order, and save the weights.
 
-Order: coarse DeepLabV3+ (Dice) and the U-Net baseline; the classifier on B-mode + coarse mask
+Order: coarse DeepLabV3+ (Dice); the classifier on B-mode + coarse mask
 (class-balanced cross-entropy); the two fine networks on B-mode + CAM with the classifier's
 features (mixed: Dice; cartilage: (1 - alpha) Dice + alpha boundary loss, alpha 0.01 + 0.01 per
-epoch); the VAE on true cartilage masks (BCE + KL) and its bank of valid latents. Frames of the
+epoch); the VAE on true cartilage masks (BCE + KL) and its bank of valid latents; last the
+U-Net baseline (cross-entropy + Dice), which the chain does not use. Frames of the
 training subjects are split 6:2:2 (paper); the validation part drives the learning-rate halving
 and picks each part's best epoch.
 """
@@ -22,11 +23,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ribpath import DataError
+
 from .data import CARTILAGE, Frames, split, to_input, to_labels, to_target
 from .losses import boundary_loss, dice_loss, signed_distance, vae_loss
 from .nets import CONFIGS, Classifier, FineNet, MaskVAE, NetConfig, coarse_net, unet
 from .shape import build_bank
-from .weights import save_part
+from .weights import load_config, load_part, save_part
 
 Log = Callable[[dict[str, Any]], None]
 
@@ -37,7 +40,7 @@ class Schedule:
     pretrained fine-tuning: see docs/usseg.md)."""
 
     coarse: int = 14
-    unet: int = 10
+    unet: int = 6
     classifier: int = 16
     fine_mixed: int = 8
     fine_cartilage: int = 14
@@ -188,19 +191,37 @@ def train_all(
     seed: int = 0,
     schedule: Schedule | None = None,
     log: Log | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
-    """Train all parts on ``frames``; write weights, ``config.json``, ``log.jsonl``."""
+    """Train all parts on ``frames``; write weights, ``config.json``, ``log.jsonl``.
+
+    With ``resume``, parts whose weights are already in ``out`` (an interrupted run with the
+    same config) are loaded instead of trained; the rest are trained as usual."""
     cfg = CONFIGS[config]
     sch = schedule or Schedule()
     out.mkdir(parents=True, exist_ok=True)
+    if resume and (out / "config.json").exists() and load_config(out) != cfg:
+        raise DataError(f"{out}: holds weights of another config; resume needs the same one")
+    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict()}, indent=1) + "\n")
     torch.manual_seed(seed)
-    logfile = (out / "log.jsonl").open("w")
+    logfile = (out / "log.jsonl").open("a" if resume else "w")
 
     def record(row: dict[str, Any]) -> None:
         logfile.write(json.dumps(row) + "\n")
         logfile.flush()
         if log:
             log(row)
+
+    def train_part(name: str, model: nn.Module, loss, idx_tr, idx_va, epochs, batch, extra=None):
+        """Fit and save one part, or load it when resuming and its weights exist."""
+        if resume and (out / f"{name}.safetensors").exists():
+            load_part(out, name, model)
+            model.eval()
+            record({"part": name, "resumed": True})
+            return {"resumed": True}
+        result = fit(name, model, loss, idx_tr, idx_va, epochs, sch.lr, batch, seed, record)
+        save_part(out, name, model, extra() if extra else None)
+        return result
 
     d = prepare(frames, cfg, seed)
     tr, va = d.parts["train"], d.parts["val"]
@@ -218,27 +239,7 @@ def train_all(
             x, y = augment(x, g, y)
         return dice_loss(coarse(x), y)
 
-    summary["coarse"] = fit(
-        "coarse", coarse, coarse_loss, tr, va, sch.coarse, sch.lr, sch.batch, seed, record
-    )
-    save_part(out, "coarse", coarse)
-
-    # the U-Net baseline: per-pixel classes, cross-entropy + Dice of the bones
-    torch.manual_seed(seed + 2)
-    base = unet(cfg)
-
-    def unet_loss(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
-        x, y = d.x[i], d.labels[i]
-        if training:
-            x, y = augment(x, g, y)
-        logits = base(x)
-        fg = torch.logsumexp(logits[:, 1:], 1, keepdim=True) - logits[:, :1]
-        return F.cross_entropy(logits, y) + dice_loss(fg, (y > 0).float()[:, None])
-
-    summary["unet"] = fit(
-        "unet", base, unet_loss, tr, va, sch.unet, sch.lr, sch.batch, seed, record
-    )
-    save_part(out, "unet", base)
+    summary["coarse"] = train_part("coarse", coarse, coarse_loss, tr, va, sch.coarse, sch.batch)
 
     # 2. classifier on B-mode + coarse mask, classes balanced
     coarse_mask = (_batched(coarse, d.x) > 0).float()
@@ -253,10 +254,9 @@ def train_all(
             x, m = augment(x, g, m)
         return F.cross_entropy(clf(torch.cat([x, m], 1))[0], d.classes[i], weight=weight)
 
-    summary["classifier"] = fit(
-        "classifier", clf, clf_loss, tr, va, sch.classifier, sch.lr, sch.batch, seed, record
+    summary["classifier"] = train_part(
+        "classifier", clf, clf_loss, tr, va, sch.classifier, sch.batch
     )
-    save_part(out, "classifier", clf)
     for p in clf.parameters():
         p.requires_grad_(False)
 
@@ -296,10 +296,7 @@ def train_all(
             alpha = min(0.01 * (epoch + 1), 1.0)
             return (1 - alpha) * dice_loss(logits, y) + alpha * boundary_loss(logits, dm)
 
-        summary[part] = fit(
-            part, fine, fine_loss, idx_tr, idx_va, epochs, sch.lr, sch.batch, seed, record
-        )
-        save_part(out, part, fine)
+        summary[part] = train_part(part, fine, fine_loss, idx_tr, idx_va, epochs, sch.batch)
 
     # 4. VAE on the true cartilage masks of cartilage frames, then the bank of valid latents
     torch.manual_seed(seed + 5)
@@ -315,20 +312,34 @@ def train_all(
         logits, mu, logvar = vae(y, gv if training else None)
         return vae_loss(logits, y, mu, logvar)
 
-    summary["vae"] = fit("vae", vae, vae_step, cart_tr, cart_va, sch.vae, sch.lr, 32, seed, record)
-    with torch.no_grad():
-        latents = vae.encode(d.vae_cart[np.concatenate([cart_tr, cart_va])])[0].numpy()
+    def vae_bank() -> dict[str, torch.Tensor]:
+        with torch.no_grad():
+            latents = vae.encode(d.vae_cart[np.concatenate([cart_tr, cart_va])])[0].numpy()
 
-    def bank_progress(k: int) -> None:
-        record({"part": "vae_bank", "accepted": k})
+        def progress(k: int) -> None:
+            record({"part": "vae_bank", "accepted": k})
 
-    bank, stats = build_bank(vae, latents, sch.bank, seed, progress=bank_progress)
-    summary["vae_bank"] = stats
-    save_part(out, "vae", vae, extra={"bank": torch.from_numpy(bank)})
+        bank, summary["vae_bank"] = build_bank(vae, latents, sch.bank, seed, progress=progress)
+        return {"bank": torch.from_numpy(bank)}
+
+    summary["vae"] = train_part("vae", vae, vae_step, cart_tr, cart_va, sch.vae, 32, vae_bank)
+
+    # 5. the U-Net baseline (not in the chain): per-pixel classes, cross-entropy + bone Dice
+    torch.manual_seed(seed + 2)
+    base = unet(cfg)
+
+    def unet_loss(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
+        x, y = d.x[i], d.labels[i]
+        if training:
+            x, y = augment(x, g, y)
+        logits = base(x)
+        fg = torch.logsumexp(logits[:, 1:], 1, keepdim=True) - logits[:, :1]
+        return F.cross_entropy(logits, y) + dice_loss(fg, (y > 0).float()[:, None])
+
+    summary["unet"] = train_part("unet", base, unet_loss, tr, va, sch.unet, sch.batch)
 
     summary["seconds"] = time.perf_counter() - started
     summary["schedule"] = asdict(sch)
-    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict()}, indent=1) + "\n")
     (out / "training.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     logfile.close()
     return summary

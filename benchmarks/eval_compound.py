@@ -1,0 +1,71 @@
+"""P_us against the patient's true cartilage surface, from true masks and from CUS-Net's.
+
+    python benchmarks/eval_compound.py --seeds 2001 2002 [--frames 2400] [--scenes DIR ...]
+
+For each simulated patient (or scene given), segments the sweep with ``usseg.ground-truth`` and
+``usseg.cusnet`` (shipped weights unless ``--weights``), compounds with ``compounding.pnn``'s
+defaults and prints Chamfer, coverage and what DBSCAN removed, as a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from ribpath.pipeline import run_source
+from ribpath.registry import Registry
+from ribpath.scene import Scene
+from ribpath_compound import CompoundParams, run_compound
+from ribpath_usseg import CusNetParams, GroundTruthParams, run_cusnet, run_ground_truth
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seeds", type=int, nargs="*", default=[2001, 2002])
+    ap.add_argument("--frames", type=int, default=2400)
+    ap.add_argument("--scenes", nargs="*", default=[])
+    ap.add_argument("--weights", default="")
+    a = ap.parse_args()
+    reg = Registry(only=["ribpath_phantom"])
+    scenes = [(p, Scene.load(p)) for p in a.scenes] or [
+        (f"seed {s}", run_source(reg, "phantom.patient", {"seed": s, "frames": a.frames}, "b"))
+        for s in a.seeds
+    ]
+    print(
+        "| patient | masks | Chamfer (mm) | P_us->truth | truth->P_us | coverage | beyond 2-5 "
+        "| outlier clusters (points) | seconds |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, scene in scenes:
+        inputs = {
+            "sweep": scene.get("sweep").data,
+            "gt_masks": scene.get("gt_sweep_masks").data,
+            "gt_classes": scene.get("gt_sweep_classes").data,
+        }
+        for label in ("ground truth", "usseg.cusnet"):
+            if label == "ground truth":
+                out = run_ground_truth(inputs, GroundTruthParams())
+            else:
+                out = run_cusnet(inputs, CusNetParams(weights=a.weights))
+            t = time.perf_counter()
+            res = run_compound(
+                {
+                    "sweep": inputs["sweep"],
+                    "masks": out["masks"],
+                    "classes": out["classes"],
+                    "gt_surface": scene.get("gt_cartilage_surface").data,
+                },
+                CompoundParams(),
+            )
+            dt = time.perf_counter() - t
+            m, d = res["metrics"], res["diagnostics"]
+            print(
+                f"| {name} | {label} | {m['chamfer_mm']:.3f} | {m['pus_to_truth_mm']:.3f} | "
+                f"{m['truth_to_pus_mm']:.3f} | {100 * m['coverage']:.1f} % | "
+                f"{100 * m['pus_beyond_truth_share']:.1f} % | {d['outlier_clusters']} "
+                f"({d['outlier_points']}) | {dt:.1f} |"
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,204 @@
+"""Dense skeleton-graph registration (paper §IV-B/C): ``registration.dense-graph``.
+
+A template graph of about 245 nodes over the sternum and the cartilage branches is fitted to
+P_ct by a geodesic self-organizing map (G_ct), carried by the coarse alignment and fitted again
+to P_us (G_us); nodes correspond by construction. Each node gets the rigid transform (Kabsch)
+that maps its neighbourhood of G_ct onto G_us: its ``rings``-ring along the graph plus every
+node within ``local_mm`` (a chain alone leaves the roll about its branch undefined);
+any template point moves by the Gaussian-weighted blend of its nearest nodes' transforms.
+Nodes no P_us point chose as best match are reported as unsupported, with their branches.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from pydantic import Field, model_validator
+from scipy.spatial import cKDTree
+
+from ribpath import Method, Params, hookimpl
+from ribpath.geometry import check_cloud, kabsch
+from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
+
+from .graph import template_graph
+from .som import Schedule, fit_som, support
+
+
+class DenseGraphParams(Params):
+    nodes: int = Field(245, ge=20, le=2000, description="template graph nodes (about)")
+    epochs: int = Field(40, ge=1, le=1000, description="SOM epochs per fit")
+    lr_start: float = Field(0.5, gt=0, le=1, description="SOM learning rate, first epoch")
+    lr_end: float = Field(0.02, gt=0, le=1, description="SOM learning rate, last epoch")
+    sigma_start_mm: float = Field(20.0, gt=0, le=500, description="geodesic radius, first")
+    sigma_end_mm: float = Field(5.0, gt=0, le=500, description="geodesic radius, last epoch")
+    sample: int = Field(2048, ge=16, le=1_000_000, description="points drawn per epoch")
+    batch: int = Field(256, ge=1, le=100_000, description="points per best-match search")
+    gate_mm: float = Field(12.0, gt=0, le=200, description="ignore points farther from a node")
+    us_sigma_start_mm: float = Field(
+        8.0,
+        gt=0,
+        le=500,
+        description="geodesic radius of the P_us fit's first epoch (it "
+        "starts from the aligned G_ct, so it refines rather than unfolds)",
+    )
+    us_lr_start: float = Field(0.3, gt=0, le=1, description="learning rate, P_us fit, first")
+    rings: int = Field(3, ge=1, le=20, description="N_reg: neighbourhood rings of a local fit")
+    local_mm: float = Field(
+        30.0, ge=0, le=200, description="nodes this near (any branch) join a node's local fit"
+    )
+    blend_nodes: int = Field(12, ge=1, le=50, description="nearest nodes blended per point")
+    blend_mm: float = Field(15.0, gt=0, le=200, description="Gaussian width of the blend (mm)")
+    min_support: int = Field(5, ge=0, le=10_000, description="P_us points a node needs")
+    grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
+
+    @model_validator(mode="after")
+    def _decay(self) -> DenseGraphParams:
+        if self.lr_end > self.lr_start or self.sigma_end_mm > self.sigma_start_mm:
+            raise ValueError("learning rate and radius must decay (end <= start)")
+        return self
+
+    def schedule(self) -> Schedule:
+        return Schedule(
+            self.epochs,
+            self.lr_start,
+            self.lr_end,
+            self.sigma_start_mm,
+            self.sigma_end_mm,
+            self.sample,
+            self.batch,
+            self.gate_mm,
+        )
+
+
+class NodeWarp:
+    """Blend of per-node rigid transforms: q -> sum_i w_i (R_i q + t_i), w Gaussian in the
+    distance from q to node i (its aligned G_ct position), over the nearest nodes."""
+
+    def __init__(self, centres: np.ndarray, mats: np.ndarray, k: int, width: float) -> None:
+        self.centres, self.mats = centres, mats
+        self.tree = cKDTree(centres)
+        self.k, self.width = min(k, len(centres)), width
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, float)
+        dist, idx = self.tree.query(q, k=self.k)
+        dist, idx = dist.reshape(len(q), -1), idx.reshape(len(q), -1)
+        logw = -((dist - dist[:, :1]) ** 2 + 2 * dist[:, :1] * (dist - dist[:, :1]))
+        w = np.exp(logw / (2 * self.width**2))  # = exp(-(d^2 - d_min^2) / 2h^2): no underflow
+        w /= w.sum(1, keepdims=True)
+        m = self.mats[idx]  # (Q, k, 4, 4)
+        moved = np.einsum("qkij,qj->qki", m[..., :3, :3], q) + m[..., :3, 3]
+        return np.einsum("qk,qki->qi", w, moved)
+
+
+def register(
+    moving: np.ndarray,
+    labels: np.ndarray,
+    names: dict[int, str],
+    fixed: np.ndarray,
+    initial: LinearTransform,
+    p: DenseGraphParams,
+) -> dict[str, Any]:
+    """Both SOM fits, the local transforms and the warp of the template."""
+    graph = template_graph(moving, labels, names, p.nodes)
+    rng = np.random.default_rng(p.seed)
+    sch = p.schedule()
+    g_ct = fit_som(graph.nodes, graph.geodesic_mm, moving, sch, rng)
+    start = initial.apply(g_ct)
+    sch_us = replace(sch, sigma_start_mm=max(p.us_sigma_start_mm, p.sigma_end_mm),
+                     lr_start=max(p.us_lr_start, p.lr_end))  # fmt: skip
+    g_us = fit_som(start, graph.geodesic_mm, fixed, sch_us, rng)
+    sup = support(g_us, fixed, p.gate_mm)
+    tree = cKDTree(start)
+    hoods = [
+        np.union1d(graph.ring(i, p.rings), tree.query_ball_point(start[i], p.local_mm))
+        for i in range(len(start))
+    ]
+    mats = np.stack([kabsch(start[h], g_us[h]) for h in hoods])
+    warp = NodeWarp(start, mats, p.blend_nodes, p.blend_mm)
+    unsupported = np.flatnonzero(sup < p.min_support)
+    branches = sorted(
+        str(b)
+        for b in np.unique(graph.branch)
+        if (sup[graph.branch == b] < p.min_support).mean() > 0.5
+    )
+    return {
+        "graph": graph,
+        "g_ct": g_ct,
+        "g_us": g_us,
+        "support": sup,
+        "warp": lambda q: warp(initial.apply(q)),
+        "unsupported": unsupported,
+        "unsupported_branches": branches,
+    }
+
+
+def run_dense_graph(inputs: Mapping[str, Any], p: DenseGraphParams) -> dict[str, Any]:
+    """Register the labelled template cloud onto P_us through the two graphs."""
+    moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
+    moving = np.asarray(moving_poly.points, float)
+    fixed = np.asarray(fixed_poly.points, float)
+    check_cloud(moving, "moving", 20)
+    check_cloud(fixed, "fixed", 20)
+    if "label" not in moving_poly.point_data or "label_names" not in moving_poly.field_data:
+        from ribpath import DataError
+
+        raise DataError("moving: the dense graph needs the template cloud's labels (P_ct)")
+    initial = inputs.get("initial") or LinearTransform.identity()
+    fit = register(
+        moving,
+        np.asarray(moving_poly.point_data["label"]),
+        label_names(moving_poly),
+        fixed,
+        initial,
+        p,
+    )
+    moved = fit["warp"](moving)
+    margin = 15.0
+    transform = DisplacementFieldTransform.from_function(
+        fit["warp"],
+        moving.min(0) - margin,
+        moving.max(0) + margin,
+        p.grid_mm,
+        native={
+            "g_ct": fit["g_ct"],
+            "g_us": fit["g_us"],
+            "edges": fit["graph"].edges,
+            "support": fit["support"],
+        },
+    )
+    out_poly = moving_poly.copy()
+    out_poly.points = moved
+    graph = fit["graph"]
+    residual = cKDTree(fixed).query(moved, distance_upper_bound=p.gate_mm)[0]
+    return {
+        "transform": transform,
+        "moved": out_poly,
+        "diagnostics": {
+            "nodes": len(graph.nodes),
+            "edges": len(graph.edges),
+            "unsupported_nodes": [int(i) for i in fit["unsupported"]],
+            "unsupported_branches": fit["unsupported_branches"],
+            "node_branch": graph.branch.tolist(),
+            "residual_mm": float(residual[np.isfinite(residual)].mean()),
+            "g_ct": fit["g_ct"].round(3).tolist(),
+            "g_us": fit["g_us"].round(3).tolist(),
+            "graph_edges": graph.edges.tolist(),
+        },
+    }
+
+
+@hookimpl
+def ribpath_methods() -> list[Method]:
+    return [
+        Method(
+            id="registration.dense-graph",
+            stage="registration",
+            params=DenseGraphParams,
+            run=run_dense_graph,
+            summary="dense skeleton graph: geodesic SOM on P_ct then P_us, local rigid blend",
+        )
+    ]

@@ -1,0 +1,69 @@
+"""A self-organizing map whose neighbourhood is geodesic: nodes of one branch pull each other,
+never a neighbouring branch's nodes (paper §IV-B, Eqs. 6-8).
+
+Per epoch ``e`` of ``E`` the learning rate and the neighbourhood radius are functions of ``e``
+alone (geometric from their start to their end values), so they never compound. Each epoch
+draws a fresh random sample of the cloud and walks it in mini-batches; each mini-batch finds its
+best-matching units afresh (KD-tree over the current nodes), so BMUs are never stale by more
+than one mini-batch, and applies W_i += lr(e) * sum_k theta(bmu_k, i) (P_k - W_i) / max(1,
+sum_k theta) with theta = exp(-d_geo(bmu_k, i)^2 / 2 sigma(e)^2), as one matrix product.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class Schedule:
+    epochs: int = 40
+    lr_start: float = 0.5
+    lr_end: float = 0.02
+    sigma_start_mm: float = 20.0
+    sigma_end_mm: float = 5.0
+    sample: int = 2048  # points drawn per epoch
+    batch: int = 256  # points per BMU search
+    gate_mm: float = 12.0  # points farther from their BMU are ignored (outliers)
+
+    def at(self, epoch: int) -> tuple[float, float]:
+        """Learning rate and radius (mm) of ``epoch`` (0-based)."""
+        f = epoch / max(self.epochs - 1, 1)
+        lr = self.lr_start * (self.lr_end / self.lr_start) ** f
+        sigma = self.sigma_start_mm * (self.sigma_end_mm / self.sigma_start_mm) ** f
+        return lr, sigma
+
+
+def fit_som(
+    nodes: np.ndarray,
+    geodesic_mm: np.ndarray,
+    points: np.ndarray,
+    schedule: Schedule,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Nodes (N, 3) moved onto ``points`` (M, 3)."""
+    w = nodes.astype(float).copy()
+    d2 = np.where(np.isfinite(geodesic_mm), geodesic_mm, 1e9) ** 2
+    for epoch in range(schedule.epochs):
+        lr, sigma = schedule.at(epoch)
+        theta_table = np.exp(-d2 / (2 * sigma * sigma))
+        sample = points[rng.choice(len(points), min(schedule.sample, len(points)), replace=False)]
+        for s in range(0, len(sample), schedule.batch):
+            p = sample[s : s + schedule.batch]
+            dist, bmu = cKDTree(w).query(p)
+            near = dist <= schedule.gate_mm
+            if not near.any():
+                continue
+            theta = theta_table[bmu[near]]  # (k, N)
+            mass = theta.sum(0)
+            pull = theta.T @ p[near] - mass[:, None] * w
+            w += lr * pull / np.maximum(mass, 1.0)[:, None]
+    return w
+
+
+def support(nodes: np.ndarray, points: np.ndarray, gate_mm: float) -> np.ndarray:
+    """Points of the cloud whose best-matching unit is each node (within ``gate_mm``)."""
+    dist, bmu = cKDTree(nodes).query(points)
+    return np.bincount(bmu[dist <= gate_mm], minlength=len(nodes))

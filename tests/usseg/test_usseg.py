@@ -1,0 +1,165 @@
+"""US segmentation: CUS-Net's parts, a tiny training run, the shipped weights on an unseen
+simulated sweep, CAM localisation, the VAE snap, and refusals."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ribpath import DataError
+from ribpath_usseg import (
+    CusNetParams,
+    GroundTruthParams,
+    run_cusnet,
+    run_ground_truth,
+)
+from ribpath_usseg.cusnet import CusNet
+from ribpath_usseg.data import CARTILAGE, Frames, class_indices
+from ribpath_usseg.evaluate import decay, dice_iou
+from ribpath_usseg.nets import CONFIGS, Classifier, FineNet, MaskVAE, coarse_net
+from ribpath_usseg.shape import plausible
+from ribpath_usseg.train import Schedule, train_all
+
+
+@pytest.fixture(scope="module")
+def unseen():
+    """A patient never used for training (seeds 1001-1004 made the shipped weights)."""
+    from ribpath.pipeline import run_source
+    from ribpath.registry import Registry
+
+    reg = Registry(only=["ribpath_phantom"])
+    scene = run_source(reg, "phantom.patient", {"seed": 77, "frames": 360}, "test")
+    return {
+        "sweep": scene.get("sweep").data,
+        "gt_masks": scene.get("gt_sweep_masks").data,
+        "gt_classes": scene.get("gt_sweep_classes").data,
+    }
+
+
+def test_parts_have_the_right_shapes_and_are_deterministic() -> None:
+    cfg = CONFIGS["lite"]
+    x = torch.rand(2, 1, cfg.height, cfg.width)
+    outs = []
+    for _ in range(2):
+        torch.manual_seed(3)
+        coarse, clf = coarse_net(cfg).eval(), Classifier(cfg).eval()
+        fine, vae = FineNet(cfg, clf.features).eval(), MaskVAE(cfg).eval()
+        with torch.no_grad():
+            c = coarse(x)
+            logits, feats = clf(torch.cat([x, c], 1))
+            cam = clf.cam(feats, logits.argmax(1), (cfg.height, cfg.width))
+            f = fine(torch.cat([x, cam], 1), feats)
+            rec = vae.decode(vae.encode(torch.rand(2, 1, cfg.vae_height, cfg.vae_width))[0])
+        assert c.shape == f.shape == (2, 1, cfg.height, cfg.width)
+        assert logits.shape == (2, 5) and cam.min() >= 0 and cam.max() <= 1
+        assert rec.shape == (2, 1, cfg.vae_height, cfg.vae_width)
+        outs.append(torch.cat([c.flatten(), f.flatten(), logits.flatten()]))
+    assert torch.equal(outs[0], outs[1])
+
+
+def _frames(inputs: dict) -> Frames:
+    classes = class_indices(inputs["gt_classes"], "test")
+    return Frames(
+        inputs["sweep"].frames,
+        inputs["gt_masks"].frames,
+        classes,
+        np.zeros(len(classes), int),
+    )
+
+
+def test_tiny_training_run_learns_and_is_repeatable(unseen, tmp_path) -> None:
+    frames = _frames(unseen).take(np.arange(0, 360, 4))
+    tiny = Schedule(coarse=3, unet=1, classifier=2, fine_mixed=1, fine_cartilage=2, vae=3, bank=64)
+    logs = []
+    for run in ("a", "b"):
+        rows: list[dict] = []
+        train_all(frames, tmp_path / run, "lite", seed=4, schedule=tiny, log=rows.append)
+        logs.append(rows)
+    coarse = [r["train_loss"] for r in logs[0] if r.get("part") == "coarse"]
+    assert coarse[-1] < coarse[0]
+    a = (tmp_path / "a" / "coarse.safetensors").read_bytes()
+    assert a == (tmp_path / "b" / "coarse.safetensors").read_bytes()
+    assert (tmp_path / "a" / "vae.safetensors").read_bytes() == (
+        tmp_path / "b" / "vae.safetensors"
+    ).read_bytes()
+    summary = json.loads((tmp_path / "a" / "training.json").read_text())
+    assert summary["frames"] == len(frames) and "vae_bank" in summary
+    seg = CusNet(tmp_path / "a").segment(frames.images[:8])
+    assert seg.masks.shape == frames.images[:8].shape and seg.classes.shape == (8,)
+
+
+def test_shipped_weights_segment_an_unseen_sweep(unseen) -> None:
+    out = run_cusnet(unseen, CusNetParams())
+    m = out["metrics"]
+    assert m["cartilage_dice"] >= 0.8, m
+    assert m["cartilage_sensitivity"] >= 0.9, m
+    masks = out["masks"]
+    assert masks.frames.shape == unseen["sweep"].frames.shape
+    assert np.array_equal(masks.image_to_reference, unseen["sweep"].image_to_reference)
+    assert len(out["classes"]["frame_class"]) == masks.n_frames
+    again = run_cusnet(unseen, CusNetParams())
+    assert np.array_equal(again["masks"].frames, masks.frames)
+
+
+def test_cam_peaks_inside_the_cartilage(unseen) -> None:
+    net = CusNet()
+    cfg = net.cfg
+    true_cls = class_indices(unseen["gt_classes"], "test")
+    idx = np.flatnonzero(true_cls == CARTILAGE)[:40]
+    from ribpath_usseg.data import to_input, to_target
+
+    x = to_input(unseen["sweep"].frames[idx], cfg.width, cfg.height)
+    region = to_target(unseen["gt_masks"].frames[idx] == 1, cfg.width, cfg.height)[:, 0]
+    with torch.no_grad():
+        c = (net.coarse(x) > 0).float()
+        _, feats = net.classifier(torch.cat([x, c], 1))
+        cam = net.classifier.cam(feats, torch.full((len(idx),), CARTILAGE), (cfg.height, cfg.width))
+    peak = cam[:, 0].flatten(1).argmax(1)
+    grown = torch.nn.functional.max_pool2d(region[:, None], 9, 1, 4)[:, 0].flatten(1)
+    inside = grown[torch.arange(len(idx)), peak] > 0
+    assert inside.float().mean() >= 0.8
+
+
+def test_vae_snap_repairs_a_corrupted_mask(unseen) -> None:
+    net = CusNet()
+    cfg = net.cfg
+    true_cls = class_indices(unseen["gt_classes"], "test")
+    masks = unseen["gt_masks"].frames[true_cls == CARTILAGE] == 1
+    masks = masks[masks.sum((1, 2)) > 2000][:12]
+    rng = np.random.default_rng(0)
+    from ribpath_usseg.data import to_target
+
+    holed = []
+    for m in masks:
+        d = decay(m, rng)
+        holed.append(d)
+    small = to_target(np.stack(holed), cfg.vae_width, cfg.vae_height)
+    snapped = net.snapper(small)
+    assert all(plausible(s) for s in snapped)
+    big = (
+        torch.nn.functional.interpolate(
+            torch.from_numpy(snapped[:, None]).float(), size=masks.shape[1:], mode="bilinear"
+        )[:, 0].numpy()
+        >= 0.5
+    )
+    dice, _ = dice_iou(big, masks)
+    assert dice.mean() >= 0.75
+
+
+def test_ground_truth_passes_masks_through_and_refuses_without_them(unseen) -> None:
+    out = run_ground_truth(unseen, GroundTruthParams())
+    assert np.array_equal(out["masks"].frames, unseen["gt_masks"].frames)
+    with pytest.raises(DataError, match="usseg.ground-truth needs .*gt_sweep_masks"):
+        run_ground_truth({"sweep": unseen["sweep"]}, GroundTruthParams())
+
+
+def test_a_bad_weights_folder_is_named(tmp_path) -> None:
+    with pytest.raises(DataError, match="no config.json"):
+        CusNet(tmp_path)
+    (tmp_path / "config.json").write_text(json.dumps({"config": CONFIGS["lite"].to_dict()}))
+    (tmp_path / "coarse.safetensors").write_bytes(b"not tensors")
+    with pytest.raises(DataError, match="coarse.safetensors: not a safetensors file"):
+        CusNet(tmp_path)
