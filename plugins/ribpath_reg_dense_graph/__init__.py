@@ -6,7 +6,9 @@ to P_us (G_us); nodes correspond by construction. Each node gets the rigid trans
 that maps its neighbourhood of G_ct onto G_us: its ``rings``-ring along the graph plus every
 node within ``local_mm`` (a chain alone leaves the roll about its branch undefined);
 any template point moves by the Gaussian-weighted blend of its nearest nodes' transforms.
-Nodes no P_us point chose as best match are reported as unsupported, with their branches.
+Nodes with fewer than ``min_support`` P_us points within ``support_mm`` of where the alignment
+put them are unsupported: reported with their branches, and left out of their neighbours' local
+fits (they follow the supported nodes around them).
 """
 
 from __future__ import annotations
@@ -52,6 +54,9 @@ class DenseGraphParams(Params):
     blend_nodes: int = Field(12, ge=1, le=50, description="nearest nodes blended per point")
     blend_mm: float = Field(15.0, gt=0, le=200, description="Gaussian width of the blend (mm)")
     min_support: int = Field(5, ge=0, le=10_000, description="P_us points a node needs")
+    support_mm: float = Field(
+        10.0, gt=0, le=100, description="P_us points this near a node's aligned place support it"
+    )
     grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
 
     @model_validator(mode="after")
@@ -108,18 +113,23 @@ def register(
     sch = p.schedule()
     g_ct = fit_som(graph.nodes, graph.geodesic_mm, moving, sch, rng)
     start = initial.apply(g_ct)
-    sch_us = replace(sch, sigma_start_mm=max(p.us_sigma_start_mm, p.sigma_end_mm),
-                     lr_start=max(p.us_lr_start, p.lr_end))  # fmt: skip
+    sch_us = replace(
+        sch,
+        sigma_start_mm=max(p.us_sigma_start_mm, p.sigma_end_mm),
+        lr_start=max(p.us_lr_start, p.lr_end),
+    )
     g_us = fit_som(start, graph.geodesic_mm, fixed, sch_us, rng)
-    sup = support(g_us, fixed, p.gate_mm)
+    sup = support(start, fixed, p.support_mm)
+    ok = sup >= p.min_support
     tree = cKDTree(start)
-    hoods = [
-        np.union1d(graph.ring(i, p.rings), tree.query_ball_point(start[i], p.local_mm))
-        for i in range(len(start))
-    ]
+    hoods = []
+    for i in range(len(start)):
+        hood = np.union1d(graph.ring(i, p.rings), tree.query_ball_point(start[i], p.local_mm))
+        held = hood[ok[hood]]  # unsupported nodes follow their supported neighbours
+        hoods.append(held if len(held) >= 4 else hood)
     mats = np.stack([kabsch(start[h], g_us[h]) for h in hoods])
     warp = NodeWarp(start, mats, p.blend_nodes, p.blend_mm)
-    unsupported = np.flatnonzero(sup < p.min_support)
+    unsupported = np.flatnonzero(~ok)
     branches = sorted(
         str(b)
         for b in np.unique(graph.branch)

@@ -1,9 +1,10 @@
-"""The template skeleton graph: evenly spaced nodes along each cartilage branch and a lattice
-over the sternum, built from the labelled template cloud (P_ct), with geodesic distances.
+"""The template skeleton graph: evenly spaced nodes along each cartilage branch and three
+parallel chains over the sternum, built from the labelled template cloud (P_ct), with
+geodesic distances.
 
 Each branch's centre line comes from its points binned along their principal axis (a node is
-the mean of its bin); the sternum gets a lattice at the same spacing; each branch's medial end
-joins its nearest sternum node. Geodesic (graph) distances in millimetres and in hops are
+the mean of its bin); the sternum gets three chains at the same spacing; each branch's
+medial end joins its nearest sternum node. Geodesic (graph) distances in millimetres and in hops are
 precomputed once, so the SOM's neighbourhood weights are a table lookup.
 """
 
@@ -51,24 +52,53 @@ def _branch_nodes(points: np.ndarray, spacing: float) -> np.ndarray:
     return np.array(nodes)
 
 
-def _sternum_nodes(points: np.ndarray, spacing: float) -> tuple[np.ndarray, list[tuple]]:
-    """A lattice over the sternum: cells of ``spacing`` in its principal plane with at least
-    three points; a node is its cell's mean; 4-neighbour cells are joined."""
+def _sternum_nodes(points: np.ndarray, spacing: float, columns: int = 3):
+    """The sternum as ``columns`` parallel chains along its long axis (columns split its
+    width into equal shares of points), nodes every ``spacing``; neighbours along a chain and
+    across chains are joined."""
     centre, axes, _ = pca_frame(points)
-    uv = (points - centre) @ axes[:2].T
-    ij = np.floor((uv - uv.min(0)) / spacing).astype(int)
-    cells, inverse, counts = np.unique(ij, axis=0, return_inverse=True, return_counts=True)
-    keep = counts >= 3
-    index = {tuple(c): k for k, c in enumerate(cells[keep])}
-    sums = np.zeros((len(cells), 3))
-    np.add.at(sums, inverse.ravel(), points)
-    nodes = sums[keep] / counts[keep, None]
-    pairs = []
-    for (a, b), k in index.items():
-        for nb in ((a + 1, b), (a, b + 1)):
-            if nb in index:
-                pairs.append((k, index[nb]))
-    return nodes, pairs
+    u, v = ((points - centre) @ axes[:2].T).T
+    rows = max(2, round(np.ptp(u) / spacing) + 1)
+    iu = np.clip(((u - u.min()) / (np.ptp(u) + 1e-9) * rows).astype(int), 0, rows - 1)
+    iv = np.clip(
+        np.searchsorted(np.quantile(v, np.linspace(0, 1, columns + 1)[1:-1]), v), 0, columns - 1
+    )
+    index, nodes = {}, []
+    for r in range(rows):
+        for c in range(columns):
+            sel = (iu == r) & (iv == c)
+            if sel.sum() >= 3:
+                index[(r, c)] = len(nodes)
+                nodes.append(points[sel].mean(0))
+    pairs = [
+        (k, index[nb])
+        for (r, c), k in index.items()
+        for nb in ((r + 1, c), (r, c + 1))
+        if nb in index
+    ]
+    return np.array(nodes), pairs
+
+
+def _layout(sternum: np.ndarray, branches: dict[str, np.ndarray], spacing: float):
+    """Nodes (one array per part), branch names and edges at one node spacing."""
+    nodes, branch, pairs = [], [], []
+    st_nodes, st_pairs = _sternum_nodes(sternum, spacing)
+    nodes.append(st_nodes)
+    branch += [STERNUM] * len(st_nodes)
+    pairs += st_pairs
+    offset = len(st_nodes)
+    for name in sorted(branches):
+        chain = _branch_nodes(branches[name], spacing)
+        nodes.append(chain)
+        branch += [name] * len(chain)
+        pairs += [(offset + k, offset + k + 1) for k in range(len(chain) - 1)]
+        ends = [offset, offset + len(chain) - 1]
+        d_end = [np.linalg.norm(st_nodes - chain[k - offset], axis=1).min() for k in ends]
+        medial = ends[int(np.argmin(d_end))]
+        nearest = int(np.argmin(np.linalg.norm(st_nodes - chain[medial - offset], axis=1)))
+        pairs.append((medial, nearest))
+        offset += len(chain)
+    return nodes, branch, pairs
 
 
 def template_graph(
@@ -83,31 +113,17 @@ def template_graph(
             "moving: the dense graph needs a labelled template cloud with a 'sternum' and at "
             f"least two cartilage branches (labels found: {sorted(by_name)})"
         )
-    # node spacing from the total skeleton length: branch extents plus the sternum's area
-    extent = {n: np.ptp((p - p.mean(0)) @ pca_frame(p)[1][0]) for n, p in branches.items()}
-    s_var = pca_frame(by_name[STERNUM])[2]
-    s_len, s_wid = 4 * np.sqrt(s_var[:2])  # about +-2 SD
-    # solve sum(extent)/s + (s_len/s)*(s_wid/s) = target for s
-    a, b, c = float(target_nodes), -float(sum(extent.values())), -float(s_len * s_wid)
-    spacing = float((-b + np.sqrt(b * b - 4 * a * c)) / (2 * a))
-    nodes, branch, pairs = [], [], []
-    st_nodes, st_pairs = _sternum_nodes(by_name[STERNUM], spacing)
-    nodes.append(st_nodes)
-    branch += [STERNUM] * len(st_nodes)
-    pairs += st_pairs
-    offset = len(st_nodes)
-    for name in sorted(branches):
-        chain = _branch_nodes(branches[name], spacing)
-        nodes.append(chain)
-        branch += [name] * len(chain)
-        pairs += [(offset + k, offset + k + 1) for k in range(len(chain) - 1)]
-        ends = [offset, offset + len(chain) - 1]
-        d_end = [np.linalg.norm(st_nodes - chain[k - offset], axis=1).min() for k in ends]
-        medial = ends[int(np.argmin(d_end))]
-        pairs.append(
-            (medial, int(np.argmin(np.linalg.norm(st_nodes - chain[medial - offset], axis=1))))
-        )
-        offset += len(chain)
+    # node spacing: start from the branch lengths and the sternum's (three chains), then
+    # rescale until the graph has about target_nodes nodes
+    extent = sum(np.ptp((p - p.mean(0)) @ pca_frame(p)[1][0]) for p in branches.values())
+    extent += 3 * 4 * np.sqrt(pca_frame(by_name[STERNUM])[2][0])  # about +-2 SD long
+    spacing = float(extent / target_nodes)
+    for _ in range(6):
+        nodes, branch, pairs = _layout(by_name[STERNUM], branches, spacing)
+        n = sum(len(x) for x in nodes)
+        if abs(n - target_nodes) <= 0.04 * target_nodes:
+            break
+        spacing *= (n / target_nodes) ** 0.7
     all_nodes = np.concatenate(nodes)
     edges = np.array(pairs, int)
     return Graph(all_nodes, np.array(branch), edges, *_geodesics(all_nodes, edges))

@@ -63,7 +63,6 @@ def fit_som(
     return w
 
 
-def support(nodes: np.ndarray, points: np.ndarray, gate_mm: float) -> np.ndarray:
-    """Points of the cloud whose best-matching unit is each node (within ``gate_mm``)."""
-    dist, bmu = cKDTree(nodes).query(points)
-    return np.bincount(bmu[dist <= gate_mm], minlength=len(nodes))
+def support(nodes: np.ndarray, points: np.ndarray, radius_mm: float) -> np.ndarray:
+    """Points of the cloud within ``radius_mm`` of each node."""
+    return np.array([len(i) for i in cKDTree(points).query_ball_point(nodes, radius_mm)])

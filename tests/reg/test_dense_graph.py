@@ -1,0 +1,96 @@
+"""registration.dense-graph on a phantom pair: better than the coarse alignment at the
+waypoints, deterministic, and honest about branches the patient cloud lacks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ribpath import DataError
+from ribpath.pipeline import run_source
+from ribpath.registry import Registry
+from ribpath.scene import label_names, labelled_points
+from ribpath_reg_dense_graph import DenseGraphParams, run_dense_graph
+from ribpath_reg_dense_graph.graph import template_graph
+
+
+@pytest.fixture(scope="module")
+def pair():
+    reg = Registry(only=["ribpath_phantom", "ribpath_align"])
+    template = run_source(reg, "phantom.template", {"seed": 700, "spacing_mm": 4.0})
+    patient = run_source(reg, "phantom.patient", {"seed": 701, "frames": 0})
+    surface = patient.get("gt_cartilage_surface").data
+    rng = np.random.default_rng(0)
+    keep = (np.asarray(surface.point_data["fraction"]) < 0.85) & (
+        rng.random(surface.n_points) < 0.5
+    )
+    pts = np.asarray(surface.points)[keep] + rng.normal(0, 0.5, (keep.sum(), 3))
+    fixed = labelled_points(
+        pts, np.asarray(surface.point_data["label"])[keep], label_names(surface)
+    )
+    moving = template.get("gt_cartilage_surface").data
+    align = reg.method("alignment.sternum-pca")
+    initial, _ = reg.run_method(
+        align, {"moving": moving, "fixed": fixed}, reg.make_params(align, {}, "t"), "t"
+    )
+    return {
+        "moving": moving,
+        "fixed": fixed,
+        "initial": initial["transform"],
+        "wp_t": template.get("gt_waypoints").data.positions,
+        "wp_p": patient.get("gt_waypoints").data.positions,
+    }
+
+
+def _error(transform, pair) -> float:
+    return float(np.linalg.norm(transform.apply(pair["wp_t"]) - pair["wp_p"], axis=1).mean())
+
+
+def test_template_graph_covers_every_branch_evenly(pair) -> None:
+    m = pair["moving"]
+    g = template_graph(np.asarray(m.points), np.asarray(m.point_data["label"]), label_names(m), 245)
+    assert 200 <= len(g.nodes) <= 300
+    assert set(g.branch) == {"sternum", "L2", "L3", "L4", "L5", "R2", "R3", "R4", "R5"}
+    assert np.isfinite(g.geodesic_mm).all()  # one connected graph
+    a, b = g.edges.T
+    along = (g.branch[a] == g.branch[b]) & (g.branch[a] != "sternum")
+    steps = np.linalg.norm(g.nodes[a[along]] - g.nodes[b[along]], axis=1)
+    assert np.median(steps) < 6.0 and np.percentile(steps, 90) < 2 * np.median(steps)
+
+
+def test_dense_graph_beats_the_alignment_and_is_deterministic(pair) -> None:
+    p = DenseGraphParams(seed=3)
+    out = run_dense_graph(pair, p)
+    before, after = _error(pair["initial"], pair), _error(out["transform"], pair)
+    assert after < 0.7 * before and after < 3.5, (before, after)
+    again = run_dense_graph(pair, p)
+    assert np.array_equal(np.asarray(again["moved"].points), np.asarray(out["moved"].points))
+    assert out["diagnostics"]["unsupported_branches"] == []
+    # the moved cloud keeps the template's labels and lands on the patient
+    assert "label" in out["moved"].point_data
+    assert out["diagnostics"]["residual_mm"] < 2.0
+
+
+def _without(pair, names: set[str]) -> dict:
+    f = pair["fixed"]
+    lut = label_names(f)
+    keep = ~np.isin(np.asarray(f.point_data["label"]), [v for v, n in lut.items() if n in names])
+    pts = np.asarray(f.points)[keep]
+    return {**pair, "fixed": labelled_points(pts, np.asarray(f.point_data["label"])[keep], lut)}
+
+
+def test_missing_branch_and_one_sided_cloud_are_reported(pair) -> None:
+    out = run_dense_graph(_without(pair, {"L3"}), DenseGraphParams())
+    assert "L3" in out["diagnostics"]["unsupported_branches"]
+    one_side = run_dense_graph(_without(pair, {"L2", "L3", "L4", "L5"}), DenseGraphParams())
+    assert {"L2", "L3", "L4", "L5"} <= set(one_side["diagnostics"]["unsupported_branches"])
+
+
+def test_an_unlabelled_template_is_refused(pair) -> None:
+    import pyvista as pv
+
+    bare = pv.PolyData(np.asarray(pair["moving"].points))
+    with pytest.raises(DataError, match="template cloud's labels"):
+        run_dense_graph({**pair, "moving": bare}, DenseGraphParams())
+    with pytest.raises(ValueError, match="decay"):
+        DenseGraphParams(lr_start=0.1, lr_end=0.5)
