@@ -191,7 +191,117 @@ def simulator() -> None:
     plotter.close()
 
 
+def _unseen_patient(frames: int = 600):
+    from ribpath.pipeline import run_source
+    from ribpath.registry import Registry
+
+    reg = Registry(only={"ribpath_phantom"})
+    return run_source(reg, "phantom.patient", {"seed": 2001, "frames": frames})
+
+
+def usseg() -> None:
+    """CUS-Net's masks on an unseen sweep, and the VAE repairing decayed masks."""
+    import numpy as np
+
+    from ribpath_usseg import CusNetParams, run_cusnet
+    from ribpath_usseg.cusnet import CusNet
+    from ribpath_usseg.data import CARTILAGE, class_indices
+    from ribpath_usseg.evaluate import vae_on_decayed
+    from ribpath_usseg.figures import overlay_frames, vae_examples
+
+    scene = _unseen_patient()
+    inputs = {
+        "sweep": scene.get("sweep").data,
+        "gt_masks": scene.get("gt_sweep_masks").data,
+        "gt_classes": scene.get("gt_sweep_classes").data,
+    }
+    out = run_cusnet(inputs, CusNetParams())
+    png = overlay_frames(inputs["sweep"], out["masks"], out["classes"])
+    (HERE / "images" / "usseg-frames.png").write_bytes(png)
+    cls = class_indices(inputs["gt_classes"], "figures")
+    masks = inputs["gt_masks"].frames[cls == CARTILAGE] == 1
+    masks = masks[masks.sum((1, 2)) > 3000]
+    picks = masks[np.linspace(0, len(masks) - 1, 6).astype(int)]
+    result = vae_on_decayed(CusNet(), picks, seed=1)
+    (HERE / "images" / "usseg-vae.png").write_bytes(vae_examples(*result["examples"][:3]))
+
+
+def compounding() -> None:
+    """P_us from true masks over the patient's true cartilage surface, and volume slices."""
+    from ribpath.render.views import render_3d
+    from ribpath.scene import Node
+    from ribpath_compound import CompoundParams, run_compound
+    from ribpath_compound.figures import volume_slices
+    from ribpath_usseg import GroundTruthParams, run_ground_truth
+
+    scene = _unseen_patient(2400)
+    inputs = {
+        "sweep": scene.get("sweep").data,
+        "gt_masks": scene.get("gt_sweep_masks").data,
+        "gt_classes": scene.get("gt_sweep_classes").data,
+    }
+    seg = run_ground_truth(inputs, GroundTruthParams())
+    out = run_compound({**seg, "sweep": inputs["sweep"]}, CompoundParams())
+    (HERE / "images" / "compounding-slices.png").write_bytes(
+        volume_slices(out["volume"], out["points"])
+    )
+    nodes = [
+        scene.get("gt_cartilage_surface"),
+        Node("us_points", "points", out["points"], "patient"),
+    ]
+    png = render_3d(nodes, title="P_us (true masks) over the true cartilage 2-5 surface")
+    (HERE / "images" / "compounding-pus.png").write_bytes(png)
+
+
+def dense_graph() -> None:
+    """The template graph on P_ct and the patient graph on P_us, corresponding nodes joined."""
+    import numpy as np
+
+    from ribpath.pipeline import run_source
+    from ribpath.registry import Registry
+    from ribpath.scene import label_names, labelled_points
+    from ribpath_reg_dense_graph import DenseGraphParams, run_dense_graph
+    from ribpath_reg_dense_graph.figures import graphs_png
+
+    reg = Registry(only={"ribpath_phantom", "ribpath_align"})
+    template = run_source(reg, "phantom.template", {"seed": 700, "spacing_mm": 4.0})
+    patient = run_source(reg, "phantom.patient", {"seed": 701, "frames": 0})
+    surface = patient.get("gt_cartilage_surface").data
+    keep = np.asarray(surface.point_data["fraction"]) < 0.85
+    fixed = labelled_points(
+        np.asarray(surface.points)[keep],
+        np.asarray(surface.point_data["label"])[keep],
+        label_names(surface),
+    )
+    moving = template.get("gt_cartilage_surface").data
+    align = reg.method("alignment.sternum-pca")
+    initial, _ = reg.run_method(
+        align, {"moving": moving, "fixed": fixed}, reg.make_params(align, {}, "f"), "f"
+    )
+    out = run_dense_graph(
+        {"moving": moving, "fixed": fixed, "initial": initial["transform"]}, DenseGraphParams()
+    )
+    d = out["diagnostics"]
+    png = graphs_png(
+        initial["transform"].apply(np.asarray(moving.points)),
+        np.asarray(fixed.points),
+        initial["transform"].apply(np.array(d["g_ct"])),
+        np.array(d["g_us"]),
+        np.array(d["graph_edges"]),
+        d["unsupported_nodes"],
+    )
+    (HERE / "images" / "dense-graph.png").write_bytes(png)
+
+
+FIGURES = {
+    "face": register_face,
+    "phantom": phantom,
+    "simulator": simulator,
+    "usseg": usseg,
+    "compounding": compounding,
+    "dense-graph": dense_graph,
+}
+
 if __name__ == "__main__":
-    register_face()
-    phantom()
-    simulator()
+    for name in sys.argv[1:] or list(FIGURES):
+        FIGURES[name]()

@@ -7,10 +7,18 @@ from pathlib import Path as FsPath
 from rich.console import Console
 
 from ribpath.inputs import import_scene
-from ribpath.pipeline import Runner, load_pipeline, run_source, run_summary
+from ribpath.pipeline import (
+    PipelineConfig,
+    Runner,
+    StepConfig,
+    load_pipeline,
+    run_source,
+    run_summary,
+)
 from ribpath.registry import Registry
 from ribpath.render.report import write_report
 from ribpath.scene import Scene
+from ribpath.stages import STAGES
 
 TEMPLATE_SOURCE, PATIENT_SOURCE = "phantom.template", "phantom.patient"
 # the demo's data: template seed 1; patient seed 2 with a short sweep so the demo stays quick
@@ -21,6 +29,25 @@ def _source(registry: Registry, method_id: str, out: FsPath) -> Scene:
     scene = run_source(registry, method_id, DEMO_VALUES[method_id])
     scene.save(out)
     return scene
+
+
+def _runnable(
+    config: PipelineConfig, registry: Registry, present: set[str]
+) -> tuple[list[StepConfig], list[str], list[str]]:
+    """Steps whose method is installed and whose required inputs exist or come from an earlier
+    runnable step; and the stages not installed, and installed but waiting for an input."""
+    runnable, absent, waiting = [], [], []
+    for step in config.steps:
+        stage = STAGES[step.stage]
+        needed = [p.node for p in stage.inputs.values() if not p.optional]
+        if step.method not in registry.methods:
+            absent.append(step.stage)
+        elif all(n in present for n in needed):
+            runnable.append(step)
+            present |= {p.node for p in stage.outputs.values()}
+        else:
+            waiting.append(step.stage)
+    return runnable, absent, waiting
 
 
 def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
@@ -34,13 +61,6 @@ def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
             f"{', '.join(registry.methods) or 'none'}; report: {report}"
         )
         return 0
-    available = []
-    for step in config.steps:
-        if step.method not in registry.methods:
-            break
-        available.append(step.stage)
-    absent = [st.stage for st in config.steps if st.method not in registry.methods]
-    waiting = [st.stage for st in config.steps if st.stage not in available + absent]
     with console.status("making phantom template and patient"):
         template = _source(registry, TEMPLATE_SOURCE, out / "template")
         patient = (
@@ -51,8 +71,9 @@ def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
     scene = Scene()
     import_scene(scene, template, prefix_ground_truth="template_")
     import_scene(scene, patient)
-    if available:
-        runner = Runner(registry, config, until=available[-1])
+    runnable, absent, waiting = _runnable(config, registry, set(scene.ids()))
+    if runnable:
+        runner = Runner(registry, PipelineConfig(name=config.name, steps=runnable))
         with console.status("running") as status:
             runner.on_step = lambda step, method: status.update(f"step {step}: {method}")
             runner.run(scene, out / "scene")

@@ -212,3 +212,45 @@ def ribpath_methods() -> list[Method]:
             summary="dense skeleton graph: geodesic SOM on P_ct then P_us, local rigid blend",
         )
     ]
+
+
+@hookimpl
+def ribpath_report_sections(scene: Any) -> list[Any]:
+    """Dense graph: both graphs over their clouds, and which nodes had no support."""
+    steps = [
+        s for s in scene.meta.get("steps", []) if s.get("method") == "registration.dense-graph"
+    ]
+    needed = ("cartilage_points", "us_points")
+    if not steps or not all(n in scene for n in needed):
+        return []
+    from ribpath.render.report import ReportSection
+
+    from .figures import graphs_png
+
+    d = steps[-1].get("diagnostics") or {}
+    initial = scene.get("alignment").data if "alignment" in scene else LinearTransform.identity()
+    template = initial.apply(np.asarray(scene.get("cartilage_points").data.points))
+    png = graphs_png(
+        template,
+        np.asarray(scene.get("us_points").data.points),
+        initial.apply(np.array(d["g_ct"])),
+        np.array(d["g_us"]),
+        np.array(d["graph_edges"]),
+        d.get("unsupported_nodes", []),
+    )
+    rows = [{"measure": k, "value": d[k]} for k in ("nodes", "edges", "residual_mm") if k in d]
+    rows.append(
+        {
+            "measure": "unsupported branches",
+            "value": ", ".join(d.get("unsupported_branches", [])) or "none",
+        }
+    )
+    return [
+        ReportSection(
+            title="Dense skeleton graph (registration.dense-graph)",
+            text="G_ct (red, carried by the alignment) and G_us (blue) over their clouds; grey "
+            "lines join corresponding nodes; black nodes had no P_us support.",
+            table=rows,
+            figures=[png],
+        )
+    ]
