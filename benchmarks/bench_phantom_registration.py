@@ -44,6 +44,7 @@ def main() -> None:
         "--methods",
         default="registration.icp,registration.nicp,registration.cpd,registration.dense-graph",
     )
+    ap.add_argument("--dense-seeds", type=int, default=5, help="dense-graph seeds for the SD")
     args = ap.parse_args()
     reg = Registry(
         only={
@@ -84,6 +85,8 @@ def main() -> None:
 
     results = {m.id: [] for m in methods}
     seconds = {m.id: [] for m in methods}
+    dense = reg.method("registration.dense-graph")
+    seed_means = {s: [] for s in range(args.dense_seeds)}
     for i in range(args.pairs):
         template = source("template", 700 + 2 * i, spacing_mm=4.0)
         patient = source("patient", 701 + 2 * i)
@@ -100,6 +103,10 @@ def main() -> None:
             out, sec = run(m, {"moving": moving, "fixed": fixed, "initial": initial["transform"]})
             results[m.id].append(np.linalg.norm(out["transform"].apply(wp_t) - wp_p, axis=1))
             seconds[m.id].append(sec)
+        for s in seed_means:
+            inputs = {"moving": moving, "fixed": fixed, "initial": initial["transform"]}
+            out, _ = reg.run_method(dense, inputs, reg.make_params(dense, {"seed": s}, "b"), "b")
+            seed_means[s].append(np.linalg.norm(out["transform"].apply(wp_t) - wp_p, axis=1))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
     print(
         f"alignment.sternum-pca over {args.poses} poses (tilt 15 deg, any yaw): waypoint error "
@@ -114,6 +121,16 @@ def main() -> None:
             f"| {mid} | {e.mean():.2f} | {e.std():.2f} | {e.max():.2f} | "
             f"{np.mean(seconds[mid]):.2f} |"
         )
+    if args.dense_seeds:
+        print("\n" + _seed_line(seed_means))
+
+
+def _seed_line(seed_means: dict) -> str:
+    means = [np.concatenate(v).mean() for v in seed_means.values() if v]
+    return (
+        f"registration.dense-graph over seeds {list(seed_means)}: mean "
+        f"{', '.join(f'{m:.2f}' for m in means)} mm; SD of the mean {np.std(means):.3f} mm"
+    )
 
 
 if __name__ == "__main__":
