@@ -1,7 +1,8 @@
 """CUS-Net inference: coarse mask -> class + CAM -> the fine network the class picks -> VAE.
 
 Frames the classifier calls cartilage go through the cartilage fine network and, when their
-mask is anatomically implausible, the VAE snap; the others through the mixed fine network.
+mask is anatomically implausible, the VAE snap (nearest valid shape, fused with the mask); the
+others through the mixed fine network.
 Output mask values follow the simulator's: 1 cartilage, 2 rib, 3 sternum, and 4 for bone in a
 frame classed background or transition (its type is not known).
 """
@@ -19,7 +20,7 @@ import torch.nn.functional as F
 
 from .data import BONE_VALUE, CARTILAGE, CLASSES, MASK_VALUES, to_input
 from .nets import Classifier, FineNet, MaskVAE, coarse_net, unet
-from .shape import Snapper, plausible
+from .shape import BAND_PX, Snapper, fuse, plausible
 from .weights import SHIPPED, load_config, load_part
 
 VALUE_OF_CLASS = np.array(
@@ -143,8 +144,10 @@ class CusNet:
                 )
                 >= 0.5
             )
+            band = max(1, round(BAND_PX * w / 320))
             binary = binary.copy()
-            binary[bad] = up[:, 0].numpy()
+            for k, prior in zip(np.flatnonzero(bad), up[:, 0].numpy(), strict=True):
+                binary[k] = fuse(binary[k], prior, band)
         return binary, bad
 
 

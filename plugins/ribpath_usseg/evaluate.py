@@ -14,7 +14,7 @@ from sklearn.metrics import roc_auc_score
 
 from .cusnet import CusNet, UNetBaseline
 from .data import CARTILAGE, CLASSES, Frames, paper_test_set
-from .shape import plausible
+from .shape import BAND_PX, fuse, plausible
 
 
 def dice_iou(pred: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -104,16 +104,22 @@ def vae_on_decayed(net: CusNet, masks: np.ndarray, seed: int) -> dict[str, Any]:
     )
     snapped = net.snapper(small.float())
     up = F.interpolate(torch.from_numpy(snapped[:, None]).float(), size=(h, w), mode="bilinear")
-    processed = up[:, 0].numpy() >= 0.5
+    band = max(1, round(BAND_PX * w / 320))
+    prior = up[:, 0].numpy() >= 0.5
+    processed = np.stack([fuse(d, p, band) for d, p in zip(decayed, prior, strict=True)])
     before, _ = dice_iou(decayed, masks)
     after, _ = dice_iou(processed, masks)
-    implausible = np.array([not plausible(m) for m in small[:, 0].numpy()])
+    raw, _ = dice_iou(prior, masks)
+    bad = np.array([not plausible(m) for m in small[:, 0].numpy()])
     return {
         "frames": len(masks),
         "dice_decayed": float(before.mean()),
         "dice_after_vae": float(after.mean()),
+        "dice_snap_only": float(raw.mean()),
         "improved_share": float((after > before).mean()),
-        "implausible_decayed_share": float(implausible.mean()),
+        "implausible_decayed_share": float(bad.mean()),
+        "dice_decayed_implausible": float(before[bad].mean()) if bad.any() else float("nan"),
+        "dice_after_vae_implausible": float(after[bad].mean()) if bad.any() else float("nan"),
         "examples": (masks[:5], decayed[:5], processed[:5]),
     }
 

@@ -4,14 +4,14 @@ A mask is plausible when it has no holes and no fragment much smaller than its l
 (Painchaud et al.'s criteria as the paper adapts them). The bank holds the latents of plausible
 training masks plus samples drawn from their kernel density and kept only when they decode to a
 plausible mask; an implausible mask is encoded, snapped to its nearest latent in the bank
-(KD-tree) and decoded.
+(KD-tree) and decoded, and the decoded shape is fused with the mask (``fuse``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.ndimage import binary_fill_holes, label
+from scipy.ndimage import binary_dilation, binary_erosion, binary_fill_holes, label
 from scipy.spatial import cKDTree
 from sklearn.neighbors import KernelDensity
 
@@ -19,6 +19,7 @@ from .nets import MaskVAE
 
 MIN_FRAGMENT = 0.2  # a region under this fraction of the largest one is a fragment
 MAX_REGIONS = 4  # a frame crosses at most this many cartilages
+BAND_PX = 8  # fuse: within this many frame pixels (of 320) of the prior's edge the mask stays
 
 
 def plausible(mask: np.ndarray, min_pixels: int = 12) -> bool:
@@ -91,11 +92,23 @@ class Snapper:
     def __init__(self, vae: MaskVAE, bank: np.ndarray) -> None:
         self.vae = vae.eval()
         self.bank = bank
-        self.tree = cKDTree(bank)
+        self.tree = cKDTree(bank, leafsize=64)
 
     def __call__(self, masks: torch.Tensor) -> np.ndarray:
         """Masks (N, 1, h, w) float at the VAE size -> snapped binary masks (N, h, w)."""
         with torch.no_grad():
             mu, _ = self.vae.encode(masks)
-        _, idx = self.tree.query(mu.numpy(), k=1)
+        # eps 0.5: a latent within 1.5x the nearest distance; 3-6x faster in 32 dimensions and,
+        # for masks near the valid manifold, the same latent (docs/usseg.md)
+        _, idx = self.tree.query(mu.numpy(), k=1, eps=0.5)
         return decode_masks(self.vae, self.bank[idx])
+
+
+def fuse(observed: np.ndarray, prior: np.ndarray, band: int = BAND_PX) -> np.ndarray:
+    """The mask where it agrees with the snapped shape ``prior`` to within ``band`` pixels,
+    the prior's core elsewhere, holes filled: fragments away from the prior go, holes and bites
+    deeper than the band are filled, and the observed edge (sharper than the VAE's 128 x 96
+    decode) is kept where it is plausible."""
+    near = binary_dilation(prior, iterations=band)
+    core = binary_erosion(prior, iterations=band)
+    return binary_fill_holes((observed & near) | core)

@@ -17,10 +17,10 @@ from ribpath_usseg import (
     run_ground_truth,
 )
 from ribpath_usseg.cusnet import CusNet
-from ribpath_usseg.data import CARTILAGE, Frames, class_indices
+from ribpath_usseg.data import CARTILAGE, Frames, class_indices, to_target
 from ribpath_usseg.evaluate import decay, dice_iou
 from ribpath_usseg.nets import CONFIGS, Classifier, FineNet, MaskVAE, coarse_net
-from ribpath_usseg.shape import plausible
+from ribpath_usseg.shape import fuse, plausible
 from ribpath_usseg.train import Schedule, train_all
 
 
@@ -109,7 +109,7 @@ def test_cam_peaks_inside_the_cartilage(unseen) -> None:
     cfg = net.cfg
     true_cls = class_indices(unseen["gt_classes"], "test")
     idx = np.flatnonzero(true_cls == CARTILAGE)[:40]
-    from ribpath_usseg.data import to_input, to_target
+    from ribpath_usseg.data import to_input
 
     x = to_input(unseen["sweep"].frames[idx], cfg.width, cfg.height)
     region = to_target(unseen["gt_masks"].frames[idx] == 1, cfg.width, cfg.height)[:, 0]
@@ -123,30 +123,30 @@ def test_cam_peaks_inside_the_cartilage(unseen) -> None:
     assert inside.float().mean() >= 0.8
 
 
-def test_vae_snap_repairs_a_corrupted_mask(unseen) -> None:
+def test_vae_snap_repairs_corrupted_masks(unseen) -> None:
     net = CusNet()
     cfg = net.cfg
     true_cls = class_indices(unseen["gt_classes"], "test")
     masks = unseen["gt_masks"].frames[true_cls == CARTILAGE] == 1
-    masks = masks[masks.sum((1, 2)) > 2000][:12]
+    masks = masks[masks.sum((1, 2)) > 2000][:40]
     rng = np.random.default_rng(0)
-    from ribpath_usseg.data import to_target
-
-    holed = []
-    for m in masks:
-        d = decay(m, rng)
-        holed.append(d)
-    small = to_target(np.stack(holed), cfg.vae_width, cfg.vae_height)
-    snapped = net.snapper(small)
-    assert all(plausible(s) for s in snapped)
-    big = (
+    decayed = np.stack([decay(m, rng) for m in masks])
+    small = to_target(decayed, cfg.vae_width, cfg.vae_height)
+    bad = np.array([not plausible(m) for m in small[:, 0].numpy().astype(bool)])
+    assert bad.sum() >= 5  # holes and fragments make masks implausible
+    snapped = net.snapper(small[bad])
+    assert all(plausible(s) for s in snapped)  # every bank latent decodes to a valid shape
+    prior = (
         torch.nn.functional.interpolate(
             torch.from_numpy(snapped[:, None]).float(), size=masks.shape[1:], mode="bilinear"
         )[:, 0].numpy()
         >= 0.5
     )
-    dice, _ = dice_iou(big, masks)
-    assert dice.mean() >= 0.75
+    repaired = np.stack([fuse(d, p) for d, p in zip(decayed[bad], prior, strict=True)])
+    after, _ = dice_iou(repaired, masks[bad])
+    assert after.mean() >= 0.75  # still the same cartilage
+    back = to_target(repaired, cfg.vae_width, cfg.vae_height)[:, 0].numpy().astype(bool)
+    assert np.mean([plausible(m) for m in back]) >= 0.9
 
 
 def test_ground_truth_passes_masks_through_and_refuses_without_them(unseen) -> None:
