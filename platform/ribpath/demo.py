@@ -71,7 +71,7 @@ def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
     scene = Scene()
     import_scene(scene, template, prefix_ground_truth="template_")
     import_scene(scene, patient)
-    runnable, absent, waiting = _runnable(config, registry, set(scene.ids()))
+    runnable, absent, waiting = _runnable(config, registry, set(scene.ids))
     if runnable:
         runner = Runner(registry, PipelineConfig(name=config.name, steps=runnable))
         with console.status("running") as status:

@@ -123,9 +123,13 @@ def _add_path(plotter: pv.Plotter, name: str, path: Path) -> None:
 
 
 def image_slices(img: sitk.Image, title: str, labels: bool = False) -> bytes:
-    """Axial, coronal and sagittal middle slices (CT window -400..600 HU; labels coloured)."""
+    """Axial, coronal and sagittal middle slices (CT window -400..600 HU, other images their
+    1-99 % range; labels coloured; a multi-component image shows its first component)."""
+    if img.GetNumberOfComponentsPerPixel() > 1:
+        img = sitk.VectorIndexSelectionCast(img, 0)
     img = sitk.DICOMOrient(img, "LPS") if img.GetDimension() == 3 else img
     arr = sitk.GetArrayFromImage(img).astype(float)
+    lo, hi = (-400.0, 600.0) if arr.min() < -200 else tuple(np.percentile(arr, [1, 99]))
     if arr.ndim == 2:
         arr = arr[None]
     sx, sy, sz = [*img.GetSpacing(), 1.0][:3]
@@ -140,7 +144,7 @@ def image_slices(img: sitk.Image, title: str, labels: bool = False) -> bytes:
         if labels:
             ax.imshow(sl, cmap="tab20", interpolation="nearest", aspect=aspect, vmin=0, vmax=20)
         else:
-            ax.imshow(sl, cmap="gray", vmin=-400, vmax=600, aspect=aspect)
+            ax.imshow(sl, cmap="gray", vmin=lo, vmax=max(hi, lo + 1), aspect=aspect)
         ax.set_title(name)
         ax.axis("off")
     fig.suptitle(title)
