@@ -65,8 +65,10 @@ def main() -> None:
     v = m["vae"]
     print(
         f"\nVAE on {v['frames']} decayed true cartilage masks: Dice {v['dice_decayed']:.3f} -> "
-        f"{v['dice_after_vae']:.3f} after the snap (improved {100 * v['improved_share']:.0f} %; "
-        f"{100 * v['implausible_decayed_share']:.0f} % of the decayed masks implausible); "
+        f"{v['dice_after_vae']:.3f} after snap + fuse ({v['dice_snap_only']:.3f} for the "
+        f"decoded shape alone; {100 * v['improved_share']:.0f} % of masks improved); on the "
+        f"{100 * v['implausible_decayed_share']:.0f} % the chain snaps (implausible): "
+        f"{v['dice_decayed_implausible']:.3f} -> {v['dice_after_vae_implausible']:.3f}; "
         f"snapped in the chain: {m['vae_snapped_in_chain']} frames"
     )
     if a.json:
