@@ -54,3 +54,15 @@ def nearest_distances(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
 def chamfer(a: np.ndarray, b: np.ndarray) -> float:
     """Symmetric mean nearest-neighbour distance between two clouds (mm)."""
     return float((nearest_distances(a, b).mean() + nearest_distances(b, a).mean()) / 2)
+
+
+def interpolate_poses(times: np.ndarray, poses: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Rigid poses (N, 4, 4) at times ``times`` sampled at ``at``: positions linearly,
+    rotations by SLERP (``at`` must lie within ``times``)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    out = np.tile(np.eye(4), (len(at), 1, 1))
+    out[:, :3, :3] = Slerp(times, Rotation.from_matrix(poses[:, :3, :3]))(at).as_matrix()
+    for i in range(3):
+        out[:, i, 3] = np.interp(at, times, poses[:, i, 3])
+    return out

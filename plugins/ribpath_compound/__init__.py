@@ -16,10 +16,9 @@ import numpy as np
 import SimpleITK as sitk
 from pydantic import Field
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation, Slerp
 
 from ribpath import DataError, Method, Params, hookimpl
-from ribpath.geometry import nearest_distances
+from ribpath.geometry import interpolate_poses, nearest_distances
 from ribpath.scene import Sweep, label_names
 
 from .cloud import build_cloud
@@ -53,12 +52,7 @@ class CompoundParams(Params):
 
 def shift_poses(poses: np.ndarray, times: np.ndarray, offset_s: float) -> np.ndarray:
     """Poses at ``times + offset_s``: positions linearly, rotations by SLERP between frames."""
-    at = np.clip(times + offset_s, times[0], times[-1])
-    out = np.tile(np.eye(4), (len(times), 1, 1))
-    out[:, :3, :3] = Slerp(times, Rotation.from_matrix(poses[:, :3, :3]))(at).as_matrix()
-    for i in range(3):
-        out[:, i, 3] = np.interp(at, times, poses[:, i, 3])
-    return out
+    return interpolate_poses(times, poses, np.clip(times + offset_s, times[0], times[-1]))
 
 
 def _inputs(inputs: Mapping[str, Any]) -> tuple[Sweep, np.ndarray, np.ndarray]:
@@ -167,8 +161,6 @@ def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]
         p.compounding,
         p.fill_mm,
     )
-    if not (vol.cartilage_hits > 0).any():
-        raise DataError("compounding: the cartilage frames reached no voxel (zero coverage)")
     left = np.asarray(p.patient_left, float)
     if not np.linalg.norm(left) > 0:
         raise DataError("patient_left: must be a non-zero direction")

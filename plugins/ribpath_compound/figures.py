@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import io
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -12,6 +10,7 @@ import numpy as np
 import pyvista as pv
 import SimpleITK as sitk
 
+from ribpath.render.views import fig_png
 from ribpath.scene import label_names
 
 COLOURS = {"left": "tab:orange", "right": "tab:cyan", "sternum": "tab:pink"}
@@ -57,7 +56,4 @@ def volume_slices(img: sitk.Image, cloud: pv.PolyData, band_mm: float = 1.5) -> 
         ax.set_ylabel("xyz"[world[0]] + " (mm)")
         ax.set_title(f"{'xyz'[2 - axis]} = {level:.0f} mm", fontsize=9)
     axes[0].legend(loc="upper right", fontsize=7, markerscale=4)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None}, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
+    return fig_png(fig)

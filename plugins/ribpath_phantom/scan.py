@@ -14,7 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
+
+from ribpath.geometry import interpolate_poses
 
 from .anatomy import Anatomy
 
@@ -139,13 +141,13 @@ def acquire(
         at_knots = np.tile(np.eye(4), (len(knots), 1, 1))
         at_knots[:, :3, :3] = rot
         at_knots[:, :3, 3] = skin + pressure_mm * rot[:, :, 2]
-        probe_body = _interpolate(knots * duration, at_knots, np.clip(rt, 0, duration))
+        probe_body = interpolate_poses(knots * duration, at_knots, np.clip(rt, 0, duration))
         robot = pose @ probe_body
         # rounding the frame counts can put the last frame a fraction of a frame past the end:
         # the probe has stopped there
         it = (np.arange(n) + 0.5) / IMAGE_FPS
-        true_poses.append(_interpolate(rt, probe_body, np.minimum(it, rt[-1])) @ i2p)
-        rec.append(_interpolate(rt, robot, np.clip(it + temporal_offset_s, 0, rt[-1])) @ i2p)
+        true_poses.append(interpolate_poses(rt, probe_body, np.minimum(it, rt[-1])) @ i2p)
+        rec.append(interpolate_poses(rt, robot, np.clip(it + temporal_offset_s, 0, rt[-1])) @ i2p)
         stamps.append(t0 + it)
         t0 += rt[-1] + 2.0  # the robot takes 2 s to move to the next line
     recorded = np.concatenate(rec)
@@ -157,15 +159,6 @@ def acquire(
         np.concatenate(stamps),
         float(speed),
     )
-
-
-def _interpolate(times: np.ndarray, poses: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """Poses at ``at``: positions linearly, rotations by SLERP."""
-    out = np.tile(np.eye(4), (len(at), 1, 1))
-    out[:, :3, :3] = Slerp(times, Rotation.from_matrix(poses[:, :3, :3]))(at).as_matrix()
-    for i in range(3):
-        out[:, i, 3] = np.interp(at, times, poses[:, i, 3])
-    return out
 
 
 def _jitter(poses: np.ndarray, rng: np.random.Generator, mm: float, deg: float) -> np.ndarray:

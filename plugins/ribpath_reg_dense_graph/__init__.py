@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import Field, model_validator
 from scipy.spatial import cKDTree
 
-from ribpath import Method, Params, hookimpl
+from ribpath import DataError, Method, Params, hookimpl
 from ribpath.geometry import check_cloud, kabsch
 from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
 
@@ -154,8 +154,6 @@ def run_dense_graph(inputs: Mapping[str, Any], p: DenseGraphParams) -> dict[str,
     check_cloud(moving, "moving", 20)
     check_cloud(fixed, "fixed", 20)
     if "label" not in moving_poly.point_data or "label_names" not in moving_poly.field_data:
-        from ribpath import DataError
-
         raise DataError("moving: the dense graph needs the template cloud's labels (P_ct)")
     initial = inputs.get("initial") or LinearTransform.identity()
     fit = register(

@@ -119,9 +119,3 @@ def to_labels(masks: np.ndarray, width: int, height: int) -> torch.Tensor:
     """Mask values (N, H, W) -> per-pixel class (N, height, width), nearest neighbour."""
     x = torch.from_numpy(np.ascontiguousarray(masks)).float()[:, None]
     return F.interpolate(x, size=(height, width), mode="nearest")[:, 0].long()
-
-
-def to_frames(logits: torch.Tensor, height: int, width: int) -> np.ndarray:
-    """Logit maps (N, 1, h, w) -> binary masks (N, height, width) at frame size."""
-    up = F.interpolate(logits, size=(height, width), mode="bilinear", align_corners=False)
-    return (up[:, 0] > 0).numpy()

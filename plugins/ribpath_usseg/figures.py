@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import io
-
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from ribpath.render.views import fig_png
 from ribpath.scene import Sweep
 
 COLOURS = {1: (0.1, 0.9, 0.3), 2: (1.0, 0.3, 0.2), 3: (0.3, 0.5, 1.0), 4: (1.0, 0.9, 0.2)}
@@ -23,13 +22,6 @@ def overlay(image: np.ndarray, mask: np.ndarray, alpha: float = 0.45) -> np.ndar
         sel = mask == value
         rgb[sel] = (1 - alpha) * rgb[sel] + alpha * np.array(colour)
     return rgb
-
-
-def _png(fig: plt.Figure) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
 
 
 def overlay_frames(sweep: Sweep, masks: Sweep, table: dict, count: int = 6) -> bytes:
@@ -53,7 +45,7 @@ def overlay_frames(sweep: Sweep, masks: Sweep, table: dict, count: int = 6) -> b
         ax.set_title(f"frame {i}: {names[i]}", fontsize=8)
         ax.axis("off")
     fig.suptitle("masks (green cartilage, red rib, blue sternum, yellow bone) and frame classes")
-    return _png(fig)
+    return fig_png(fig)
 
 
 def vae_examples(truth: np.ndarray, decayed: np.ndarray, processed: np.ndarray) -> bytes:
@@ -68,4 +60,4 @@ def vae_examples(truth: np.ndarray, decayed: np.ndarray, processed: np.ndarray) 
             axes[r, j].imshow(m, cmap="gray", vmin=0, vmax=1)
             axes[r, j].set_title(f"{label}" + ("" if r == 0 else f", Dice {d:.2f}"), fontsize=8)
             axes[r, j].axis("off")
-    return _png(fig)
+    return fig_png(fig)

@@ -46,7 +46,8 @@ def png_bytes(rgb: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _fig_png(fig: plt.Figure) -> bytes:
+def fig_png(fig: plt.Figure) -> bytes:
+    """A matplotlib figure as PNG bytes (no timestamp metadata: same figure, same bytes)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, metadata={"Software": None}, bbox_inches="tight")
     plt.close(fig)
@@ -148,7 +149,7 @@ def image_slices(img: sitk.Image, title: str, labels: bool = False) -> bytes:
         ax.set_title(name)
         ax.axis("off")
     fig.suptitle(title)
-    return _fig_png(fig)
+    return fig_png(fig)
 
 
 def sweep_frames(sweep: Sweep, title: str, count: int = 8, masks: bool = False) -> bytes:
@@ -168,4 +169,4 @@ def sweep_frames(sweep: Sweep, title: str, count: int = 8, masks: bool = False) 
         ax.set_title(f"frame {i}", fontsize=8)
         ax.axis("off")
     fig.suptitle(title)
-    return _fig_png(fig)
+    return fig_png(fig)
