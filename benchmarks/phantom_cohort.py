@@ -35,7 +35,7 @@ def measured(anatomy) -> dict[str, float]:
     gaps = []
     for side in "LR":
         for (a, b), n in SPACES.items():
-            f = np.arange(1, n + 1) / (n + 1)
+            f = (2 * np.arange(1, n + 1) - 1) / (2 * n)
             ca, cb = t[f"cartilage_{side}{a}"].at(f), t[f"cartilage_{side}{b}"].at(f)
             gaps.append(np.linalg.norm(ca[0] - cb[0], axis=1) - ca[3] - cb[3])
     out["intercostal gap at waypoints (mm)"] = float(np.mean(np.concatenate(gaps)))

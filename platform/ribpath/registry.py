@@ -75,6 +75,7 @@ class Registry:
     ) -> None:
         if only is None and exclude is None:
             only, exclude = plugin_filter(os.environ.get(ENV_PLUGINS))
+        self.only, self.exclude = set(only or ()), set(exclude or ())
         self.pm = pluggy.PluginManager(hookspecs.PROJECT)
         self.pm.add_hookspecs(hookspecs)
         self.plugins: dict[str, PluginInfo] = {}

@@ -92,8 +92,9 @@ class CtOutputs(Extras, total=False):
     ct_labels: sitk.Image
 
 
-class PlanningInputs(TypedDict):
+class PlanningInputs(TypedDict, total=False):
     cartilage_points: pv.PolyData
+    gt_waypoints: Path
 
 
 class PlanningOutputs(Extras):
@@ -154,6 +155,8 @@ class EvaluationInputs(TypedDict, total=False):
     gt_waypoints: Path
     moved: pv.PolyData
     gt_surface: pv.PolyData
+    transform: Transform
+    template_gt_surface: pv.PolyData
 
 
 class EvaluationOutputs(Extras):
@@ -231,7 +234,10 @@ STAGES: dict[str, Stage] = {
             "path_planning",
             "labelled cartilage points -> intercostal waypoints",
             PathPlanningMethod,
-            {"cartilage_points": Port("cartilage_points", "points", "template")},
+            {
+                "cartilage_points": Port("cartilage_points", "points", "template"),
+                "gt_waypoints": Port("template_gt_waypoints", "path", "template", optional=True),
+            },
             {"waypoints": Port("template_waypoints", "path", "template")},
         ),
         _s(
@@ -305,6 +311,10 @@ STAGES: dict[str, Stage] = {
                 "gt_waypoints": Port("gt_waypoints", "path", "patient", optional=True),
                 "moved": Port("registered_points", "points", "patient", optional=True),
                 "gt_surface": Port("gt_cartilage_surface", "points", "patient", optional=True),
+                "transform": Port("transform", "transform", "none", optional=True),
+                "template_gt_surface": Port(
+                    "template_gt_cartilage_surface", "points", "template", optional=True
+                ),
             },
             {"table": Port("evaluation", "table")},
         ),

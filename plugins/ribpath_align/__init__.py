@@ -1,12 +1,13 @@
 """Coarse rigid alignment of the template cloud onto the patient cloud: ``alignment.sternum-pca``.
 
-Both clouds get a PCA frame (cartilages 2-5 and the sternum: widest left-right, then
-cranio-caudal, thinnest antero-posterior). The four proper rotations that map one frame onto the
-other (the signs of the axes are ambiguous) are each refined by a short rigid ICP and scored by
-the fraction of moved points with a partner within ``gate_mm``, less a penalty when labels both
-clouds carry (sternum, L2..R5) land away from their namesakes; with three or more shared labels
-a fit of their centroids is a fifth hypothesis. The best hypothesis wins; every registration
-method starts from it, so the patient may lie at any pose under the robot.
+Both clouds get a PCA frame (cartilages 2-5 and the sternum beside them: widest left-right,
+then cranio-caudal, thinnest antero-posterior). The four proper rotations that map one frame
+onto the other (the signs of the axes are ambiguous) are each refined by a short rigid ICP and
+scored by the fraction of moved points with a partner within ``gate_mm``, less a penalty when
+labels both clouds carry (sternum, L2..R5, left, right) land away from their namesakes; with
+three or more shared labels a fit of their centroids is a fifth hypothesis. The best hypothesis
+wins; every registration method starts from it, so the patient may lie at any pose under the
+robot.
 """
 
 from __future__ import annotations
@@ -31,17 +32,41 @@ class AlignParams(Params):
     max_points: int = Field(4000, ge=100, le=100_000, description="points per cloud used")
 
 
-def _centroids(poly: Any) -> dict[str, np.ndarray]:
-    """Centroid of each named label (sternum, L2..R5) with enough points."""
-    if "label" not in poly.point_data:
-        return {}
-    pts, labels = np.asarray(poly.points), np.asarray(poly.point_data["label"])
-    out = {}
-    for value, name in label_names(poly).items():
-        part = pts[labels == value]
-        if len(part) >= 10:
-            out[name] = np.median(part, axis=0)
-    return out
+SIDE_OF = {"L": "left", "R": "right"}
+
+
+def _comparable(poly: Any) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The points both kinds of cloud show, and the centroid of each named part.
+
+    A CT cloud holds the whole sternum, a sweep only the stretch beside the cartilages it
+    crossed; so the sternum is cut to the cartilages' cranio-caudal extent (their second
+    principal axis) before it weighs on the PCA frame. Branch labels (L2..R5) also count
+    towards their side (``left``/``right``), which is all a compounded cloud can name.
+    """
+    pts = np.asarray(poly.points, float)
+    if "label" not in poly.point_data or "label_names" not in poly.field_data:
+        return pts, {}
+    labels = np.asarray(poly.point_data["label"])
+    names = label_names(poly)
+    sternum = np.isin(labels, [v for v, n in names.items() if n == "sternum"])
+    keep = np.ones(len(pts), bool)
+    if sternum.any() and (~sternum).sum() >= 10:
+        _, axes, _ = pca_frame(pts[~sternum])
+        along = pts @ axes[1]
+        lo, hi = along[~sternum].min(), along[~sternum].max()
+        keep = ~sternum | ((along >= lo) & (along <= hi))
+    groups: dict[str, np.ndarray] = {}
+    for value, name in names.items():
+        groups.setdefault(name, np.zeros(len(pts), bool))[labels == value] = True
+        side = SIDE_OF.get(name[:1]) if name[1:].isdigit() else None
+        if side:
+            groups.setdefault(side, np.zeros(len(pts), bool))[labels == value] = True
+    centroids = {
+        name: np.median(pts[mask & keep], axis=0)
+        for name, mask in groups.items()
+        if (mask & keep).sum() >= 10
+    }
+    return pts[keep], centroids
 
 
 def _thin(points: np.ndarray, count: int) -> np.ndarray:
@@ -52,14 +77,13 @@ def _thin(points: np.ndarray, count: int) -> np.ndarray:
 def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     """The rigid transform that lands the template cloud on the patient cloud."""
     moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
-    moving = np.asarray(moving_poly.points, float)
-    fixed = np.asarray(fixed_poly.points, float)
-    check_cloud(moving, "moving", 10)
-    check_cloud(fixed, "fixed", 10)
+    check_cloud(np.asarray(moving_poly.points, float), "moving", 10)
+    check_cloud(np.asarray(fixed_poly.points, float), "fixed", 10)
+    moving, ga = _comparable(moving_poly)
+    fixed, gb = _comparable(fixed_poly)
     a, b = _thin(moving, p.max_points), _thin(fixed, p.max_points)
     ca, axes_a, _ = pca_frame(a)
     cb, axes_b, _ = pca_frame(b)
-    ga, gb = _centroids(moving_poly), _centroids(fixed_poly)
     shared = sorted(set(ga) & set(gb))
     pa = np.array([ga[k] for k in shared]).reshape(-1, 3)
     pb = np.array([gb[k] for k in shared]).reshape(-1, 3)

@@ -86,20 +86,29 @@ def cartilage_surface(anatomy: Anatomy, pose: np.ndarray) -> pv.PolyData:
 
 
 def waypoints(anatomy: Anatomy, pose: np.ndarray) -> Path:
-    """The 18 ground-truth waypoints: midpoints of corresponding centreline points of the two
-    cartilages bounding each space, at evenly spaced fractions from the sternal end."""
+    """The 18 ground-truth waypoints by the paper's protocol (section V-D): each bounding
+    cartilage of a space is cut into ``n`` equal lengths from its sternal end, and waypoint ``j``
+    is the midpoint of the two cartilages' centreline points at the centres of their ``j``-th
+    pieces (fraction (2j - 1) / 2n), where a k-means of each cartilage puts its centroids.
+
+    ``direction`` is the probe beam (into the body); ``attrs["aperture"]`` the direction along
+    the space (the mean tangent of the two cartilages, pointing away from the sternum).
+    """
     out = []
+    r = pose[:3, :3]
     for side in SIDES:
         for (upper, lower), n in SPACES.items():
             a = anatomy.tubes[f"cartilage_{side}{upper}"]
             b = anatomy.tubes[f"cartilage_{side}{lower}"]
-            f = np.arange(1, n + 1) / (n + 1)
+            f = (2 * np.arange(1, n + 1) - 1) / (2 * n)
             ca, na = a.at(f)[:2]
             cb, nb = b.at(f)[:2]
             mid = _place(anatomy, (ca + cb) / 2, pose)
-            beam = -(na + nb)
-            beam = beam @ pose[:3, :3].T
-            beam /= np.linalg.norm(beam, axis=1, keepdims=True)
+            beam = _unit(-(na + nb) @ r.T)
+            ahead = _place(anatomy, (a.at(f + 0.02)[0] + b.at(f + 0.02)[0]) / 2, pose)
+            behind = _place(anatomy, (a.at(f - 0.02)[0] + b.at(f - 0.02)[0]) / 2, pose)
+            along = ahead - behind
+            along = _unit(along - np.sum(along * beam, axis=1, keepdims=True) * beam)
             for j in range(n):
                 out.append(
                     Waypoint(
@@ -108,10 +117,14 @@ def waypoints(anatomy: Anatomy, pose: np.ndarray) -> Path:
                         side=side,
                         space=f"{upper}-{lower}",
                         direction=beam[j],
-                        attrs={"fraction": float(f[j])},
+                        attrs={"fraction": float(f[j]), "aperture": along[j].round(6).tolist()},
                     )
                 )
     return Path(out)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
 def structure_meshes(anatomy: Anatomy, pose: np.ndarray, step_mm: float = 2.0) -> dict:

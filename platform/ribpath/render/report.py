@@ -155,20 +155,36 @@ def build_report(scene: Scene, registry: Registry, title: str = "ribpath report"
         for m in registry.methods.values()
     ]
     body.append("<h2>Installed methods</h2>" + _table(methods))
+    return _page(title, body)
+
+
+def _page(title: str, body: list[str]) -> str:
     return (
         f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
         f"<style>{CSS}</style></head><body>{''.join(body)}</body></html>\n"
     )
 
 
-def write_report(
-    scene: Scene, registry: Registry, path: str | os.PathLike[str], title: str = ""
-) -> FsPath:
-    """Build the report and write it atomically to ``path``."""
+def write_atomic(path: str | os.PathLike[str], text: str) -> FsPath:
+    """Write ``text`` beside ``path`` and rename it into place (never half a file)."""
     target = FsPath(path).absolute()
     target.parent.mkdir(parents=True, exist_ok=True)
-    text = build_report(scene, registry, title or "ribpath report")
     tmp = target.with_name(f".{target.name}.{uuid.uuid4().hex[:8]}")
     tmp.write_text(text)
     tmp.replace(target)
     return target
+
+
+def write_sections(
+    sections: list[ReportSection], path: str | os.PathLike[str], title: str
+) -> FsPath:
+    """A report of the given sections alone (e.g. a benchmark's), written atomically."""
+    body = [f"<h1>{html.escape(title)}</h1>"] + [_section(s) for s in sections]
+    return write_atomic(path, _page(title, body))
+
+
+def write_report(
+    scene: Scene, registry: Registry, path: str | os.PathLike[str], title: str = ""
+) -> FsPath:
+    """Build the report and write it atomically to ``path``."""
+    return write_atomic(path, build_report(scene, registry, title or "ribpath report"))

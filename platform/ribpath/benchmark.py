@@ -1,0 +1,332 @@
+"""``ribpath benchmark``: every registration method over a cohort of template/patient pairs.
+
+The cohort comes from the installed ``source`` methods (the phantom): template ``k`` has seed
+``100 * S + k`` and patient ``k`` seed ``100 * S + 50 + k`` for ``--seed S``. Each template is
+prepared once (CT extraction, path planning), each patient once per segmentation method
+(segmentation, compounding); each pair then runs alignment, registration, transfer and
+evaluation with the default pipeline's methods. Pairs run in this process (``local``) or on
+dask.distributed (a ``LocalCluster``, or ``--scheduler ADDRESS``); every random choice is
+seeded, so both give the same numbers (only the measured ``seconds*`` keys differ).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from ribpath.errors import PipelineError
+from ribpath.pipeline import PipelineConfig, Runner, StepRecord, jsonable, load_pipeline
+from ribpath.registry import Registry
+from ribpath.scene import Scene
+
+TEMPLATE_SOURCE, PATIENT_SOURCE = "phantom.template", "phantom.patient"
+TEMPLATE_STAGES = ("ct_extraction", "path_planning")
+PATIENT_STAGES = ("us_segmentation", "compounding")
+PAIR_STAGES = ("alignment", "registration", "path_transfer", "evaluation")
+# what a pair needs from its template and its patient (the rest, e.g. the sweep, stays behind)
+TEMPLATE_KEEP = (
+    "cartilage_points",
+    "template_waypoints",
+    "template_gt_cartilage_surface",
+    "template_gt_waypoints",
+)
+PATIENT_KEEP = ("us_points", "gt_waypoints", "gt_cartilage_surface")
+
+
+@dataclass(frozen=True)
+class Cohort:
+    """What to run: seeds, methods, and the registry's plugin filter (for worker processes)."""
+
+    templates: tuple[int, ...]
+    patients: tuple[int, ...]
+    methods: tuple[str, ...]
+    segmentations: tuple[str, ...]
+    template_values: dict[str, Any] = field(default_factory=dict)
+    patient_values: dict[str, Any] = field(default_factory=dict)
+    only: frozenset[str] = frozenset()
+    exclude: frozenset[str] = frozenset()
+    pipeline: str | None = None
+
+    @classmethod
+    def of(cls, seed: int, templates: int, patients: int, **kw: Any) -> Cohort:
+        if templates < 1 or patients < 1:
+            raise PipelineError("--templates and --patients must be at least 1")
+        return cls(
+            tuple(100 * seed + k for k in range(1, templates + 1)),
+            tuple(100 * seed + 50 + k for k in range(1, patients + 1)),
+            **kw,
+        )
+
+
+_REGISTRIES: dict[tuple, Registry] = {}
+
+
+def _registry(c: Cohort) -> Registry:
+    """One registry per process and plugin filter (workers build their own)."""
+    key = (c.only, c.exclude)
+    if key not in _REGISTRIES:
+        _REGISTRIES[key] = Registry(only=set(c.only), exclude=set(c.exclude))
+    return _REGISTRIES[key]
+
+
+def _steps(c: Cohort, stages: Iterable[str], swaps: dict[str, str]) -> PipelineConfig:
+    config = load_pipeline(c.pipeline)
+    steps = []
+    for s in config.steps:
+        if s.stage in stages:
+            s = s.model_copy(deep=True)
+            if s.stage in swaps and s.method != swaps[s.stage]:
+                s.method, s.params = swaps[s.stage], {}
+            steps.append(s)
+    missing = set(stages) - {s.stage for s in steps}
+    if missing:
+        raise PipelineError(f"the pipeline has no step for {', '.join(sorted(missing))}")
+    return PipelineConfig(name=config.name, steps=steps)
+
+
+def _run(c: Cohort, scene: Scene, stages: Iterable[str], swaps: dict[str, str]) -> list[dict]:
+    records: list[StepRecord] = Runner(_registry(c), _steps(c, stages, swaps)).run(scene)
+    return [jsonable(r.__dict__) for r in records]
+
+
+def _source(c: Cohort, method_id: str, values: dict[str, Any]) -> Scene:
+    from ribpath.pipeline import run_source
+
+    return run_source(_registry(c), method_id, values)
+
+
+def prepare_template(c: Cohort, seed: int) -> dict[str, Any]:
+    """Template ``seed``: CT extraction and planning; the nodes a pair needs."""
+    from ribpath.inputs import import_scene
+
+    scene = Scene()
+    import_scene(
+        scene, _source(c, TEMPLATE_SOURCE, {**c.template_values, "seed": seed}), "template_"
+    )
+    steps = _run(c, scene, TEMPLATE_STAGES, {})
+    return {"nodes": [scene.get(n) for n in TEMPLATE_KEEP if n in scene], "steps": steps}
+
+
+def prepare_patient(c: Cohort, seed: int, segmentation: str) -> dict[str, Any]:
+    """Patient ``seed`` segmented by ``segmentation`` and compounded; the nodes a pair needs."""
+    scene = _source(c, PATIENT_SOURCE, {**c.patient_values, "seed": seed})
+    steps = _run(c, scene, PATIENT_STAGES, {"us_segmentation": segmentation})
+    return {"nodes": [scene.get(n) for n in PATIENT_KEEP if n in scene], "steps": steps}
+
+
+def run_pair(
+    c: Cohort, template: dict, patient: dict, method: str, names: tuple[int, int, str]
+) -> dict[str, Any]:
+    """One template/patient pair registered by ``method``, scored against the truth."""
+    scene = Scene([*template["nodes"], *patient["nodes"]])
+    steps = {s["stage"]: s for s in _run(c, scene, PAIR_STAGES, {"registration": method})}
+    table = scene.get("evaluation").data
+    t_seed, p_seed, segmentation = names
+    err = table.get("path_error_mm") or {}
+    return {
+        "template": t_seed,
+        "patient": p_seed,
+        "segmentation": segmentation,
+        "method": method,
+        "mean_mm": err.get("mean"),
+        "sd_mm": err.get("sd"),
+        "max_mm": err.get("max"),
+        "per_waypoint_mm": err.get("per_waypoint", []),
+        "in_window_rate": table.get("in_window_rate"),
+        "outside_window": table.get("outside_window"),
+        "outside_flagged": table.get("outside_flagged"),
+        "false_alarms": table.get("false_alarms"),
+        "surface_error_mm": (table.get("surface_error_mm") or {}).get("mean"),
+        "unsafe": steps["path_transfer"]["metrics"].get("unsafe"),
+        "seconds": steps["registration"]["seconds"],
+    }
+
+
+Submit = Callable[..., Any]
+
+
+def _execute(c: Cohort, submit: Submit, gather: Callable[[list], list]) -> dict[str, Any]:
+    """Prepare every template and patient, then every pair; ``submit`` returns futures (or
+    values) that later ``submit`` calls may take as arguments."""
+    templates = {t: submit(prepare_template, c, t) for t in c.templates}
+    patients = {
+        (p, s): submit(prepare_patient, c, p, s) for p in c.patients for s in c.segmentations
+    }
+    keys, futures = [], []
+    for s in c.segmentations:
+        for t in c.templates:
+            for p in c.patients:
+                for m in c.methods:
+                    keys.append((t, p, s, m))
+                    futures.append(
+                        submit(run_pair, c, templates[t], patients[(p, s)], m, (t, p, s))
+                    )
+    pairs = gather(futures)
+    prepared = gather(list(templates.values()) + list(patients.values()))
+    return {"pairs": pairs, "prepared": prepared}
+
+
+def _thread_env(threads: int) -> dict[str, str]:
+    """Numeric libraries' thread counts: results of parallel reductions depend on them, so
+    both executors pin them to the same number."""
+    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    return {n: str(threads) for n in names}
+
+
+def run_local(c: Cohort, threads: int = 1) -> dict[str, Any]:
+    """In one worker process of this machine, one task at a time."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    saved = dict(os.environ)
+    os.environ.update(_thread_env(threads))
+    try:
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            return _execute(c, lambda f, *a: pool.submit(f, *a).result(), list)
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
+def run_dask(
+    c: Cohort, scheduler: str | None = None, workers: int = 2, threads: int = 1
+) -> dict[str, Any]:
+    """On dask.distributed: a ``LocalCluster`` of ``workers`` single-task processes, or the
+    cluster at ``scheduler`` (its workers need ribpath and the same plugins installed, and
+    the same thread settings for identical numbers)."""
+    from dask.distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            env=_thread_env(threads),
+        )
+    client = Client(scheduler or cluster)
+    try:
+        return _execute(c, lambda f, *a: client.submit(f, *a, pure=False), client.gather)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
+    """The benchmark JSON: per method its error statistics over all pairs and waypoints, the
+    Table III matrix (template x patient, mean (SD)), and every pair."""
+    pairs = raw["pairs"]
+    methods: dict[str, Any] = {}
+    for s in c.segmentations:
+        for m in c.methods:
+            rows = [r for r in pairs if r["method"] == m and r["segmentation"] == s]
+            key = m if len(c.segmentations) == 1 else f"{m} ({s})"
+            errs = np.concatenate([r["per_waypoint_mm"] for r in rows])
+            windows = [r["in_window_rate"] for r in rows if r["in_window_rate"] is not None]
+            methods[key] = {
+                "method": m,
+                "segmentation": s,
+                "mean_mm": float(errs.mean()),
+                "sd_mm": float(errs.std()),
+                "max_mm": float(errs.max()),
+                "median_mm": float(np.median(errs)),
+                "in_window_rate": float(np.mean(windows)) if windows else None,
+                "outside_window": sum(r["outside_window"] or 0 for r in rows),
+                "outside_flagged": sum(r["outside_flagged"] or 0 for r in rows),
+                "seconds_mean": float(np.mean([r["seconds"] for r in rows])),
+                "table": _matrix(rows),
+                "pairs": rows,
+            }
+    ranking = sorted(methods, key=lambda k: methods[k]["mean_mm"])
+    stage_metrics = {}
+    for prep in raw["prepared"]:
+        for step in prep["steps"]:
+            for k, v in step["metrics"].items():
+                if isinstance(v, int | float):
+                    stage_metrics.setdefault(step["stage"], {}).setdefault(k, []).append(v)
+    return jsonable(
+        {
+            "templates": list(c.templates),
+            "patients": list(c.patients),
+            "segmentations": list(c.segmentations),
+            "ranking": ranking,
+            "methods": methods,
+            "stages": {
+                st: {k: float(np.mean(v)) for k, v in ms.items()}
+                for st, ms in stage_metrics.items()
+            },
+            "seconds_prepare": {
+                st["stage"]: st["seconds"] for prep in raw["prepared"] for st in prep["steps"]
+            },
+        }
+    )
+
+
+def _matrix(rows: list[dict]) -> dict[str, dict[str, str]]:
+    """Table III: per template, per patient, "mean (SD)" of the waypoint error (mm)."""
+    table: dict[str, dict[str, str]] = {}
+    for r in rows:
+        cell = f"{r['mean_mm']:.1f} ({r['sd_mm']:.1f})"
+        table.setdefault(f"template {r['template']}", {})[f"patient {r['patient']}"] = cell
+    return table
+
+
+def pairs_csv(summary: dict[str, Any]) -> str:
+    """One row per pair and method."""
+    cols = [
+        "method",
+        "segmentation",
+        "template",
+        "patient",
+        "mean_mm",
+        "sd_mm",
+        "max_mm",
+        "in_window_rate",
+        "outside_window",
+        "outside_flagged",
+        "unsafe",
+        "seconds",
+    ]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, cols, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for entry in summary["methods"].values():
+        w.writerows(entry["pairs"])
+    return buf.getvalue()
+
+
+def check_cohort(registry: Registry, c: Cohort) -> None:
+    """Refuse before any work: every method named must be installed for its stage."""
+    for mid, stage in (
+        [(TEMPLATE_SOURCE, "source"), (PATIENT_SOURCE, "source")]
+        + [(m, "registration") for m in c.methods]
+        + [(s, "us_segmentation") for s in c.segmentations]
+    ):
+        registry.method(mid, stage=stage)
+    _steps(c, TEMPLATE_STAGES + PATIENT_STAGES + PAIR_STAGES, {})
+
+
+def write_outputs(summary: dict[str, Any], out: FsPath) -> dict[str, FsPath]:
+    """benchmark.json, pairs.csv, the box plot and report.html under ``out``."""
+    import json
+
+    from ribpath.render.benchmark import sections
+    from ribpath.render.report import write_atomic, write_sections
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "json": write_atomic(out / "benchmark.json", json.dumps(summary, indent=1) + "\n"),
+        "csv": write_atomic(out / "pairs.csv", pairs_csv(summary)),
+    }
+    paths["report"] = write_sections(sections(summary), out / "report.html", "ribpath benchmark")
+    return paths

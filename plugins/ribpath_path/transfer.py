@@ -1,0 +1,121 @@
+"""Waypoint transfer by local rigid fits (paper section IV-C), with the checks a robot needs.
+
+For a waypoint, the template points within a sphere around it and their registered positions
+give a rigid fit (Kabsch) that carries the waypoint and its probe directions. Only the points of
+the space's two bounding cartilages count when the cloud is labelled, so a sphere that reaches a
+third cartilage or the sternum does not pull the fit. The sphere grows when it holds too few
+points. Each transferred waypoint is checked against the patient's cloud: both bounding
+cartilages must be observed near it (support), and the probe must look through the window.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ribpath.geometry import kabsch
+from ribpath.scene import Path, Waypoint
+
+from .window import Probe, check
+
+
+@dataclass(frozen=True)
+class Local:
+    radius_mm: float = 20.0
+    max_radius_mm: float = 40.0
+    min_points: int = 30
+    bounding_only: bool = True
+    max_fit_mm: float = 2.0
+    support_mm: float = 3.0
+    min_support: float = 0.2
+
+
+def _members(w: Waypoint, n: int, labels: np.ndarray | None, names: dict[int, str]) -> list:
+    """Masks over the ``n`` template points of each bounding cartilage of ``w``'s space (one
+    all-true mask when the cloud is unlabelled or lacks those labels)."""
+    value_of = {name: v for v, name in names.items()}
+    wanted = [f"{w.side}{k}" for k in w.space.split("-")] if w.space and w.side else []
+    if labels is None or not wanted or not all(name in value_of for name in wanted):
+        return [np.ones(n, bool)]
+    return [labels == value_of[name] for name in wanted]
+
+
+def transfer(
+    path: Path,
+    template: np.ndarray,
+    moved: np.ndarray,
+    labels: np.ndarray | None,
+    names: dict[int, str],
+    patient: np.ndarray | None,
+    local: Local,
+    probe: Probe,
+) -> Path:
+    """Carry every waypoint of ``path``; ``moved[i]`` is where ``template[i]`` registered to."""
+    tree = cKDTree(template)
+    patient_tree = cKDTree(patient) if patient is not None and len(patient) else None
+    out = []
+    for w in path.waypoints:
+        groups = _members(w, len(template), labels, names)
+        bounding = np.logical_or.reduce(groups)
+        radius, idx = local.radius_mm, np.array([], int)
+        while True:
+            idx = np.array(tree.query_ball_point(w.position, radius), int)
+            idx = idx[bounding[idx]] if local.bounding_only else idx
+            if len(idx) >= local.min_points or radius >= local.max_radius_mm:
+                break
+            radius = min(radius + 5.0, local.max_radius_mm)
+        flags = []
+        if len(idx) < max(local.min_points, 3):
+            flags.append("few_points")
+        attrs = dict(w.attrs)
+        if len(idx) >= 3:
+            m = kabsch(template[idx], moved[idx])
+            fit = np.sqrt(
+                np.mean(np.sum((template[idx] @ m[:3, :3].T + m[:3, 3] - moved[idx]) ** 2, 1))
+            )
+        else:  # nothing to fit: follow the mean displacement of what is there, flagged
+            m = np.eye(4)
+            if len(idx):
+                m[:3, 3] = (moved[idx] - template[idx]).mean(axis=0)
+            fit = float("nan")
+        r = m[:3, :3]
+        position = r @ w.position + m[:3, 3]
+        beam = r @ w.direction if w.direction is not None else None
+        aperture = r @ np.asarray(w.attrs["aperture"]) if "aperture" in w.attrs else None
+        if np.isfinite(fit) and fit > local.max_fit_mm:
+            flags.append("non_rigid")
+        attrs.update(points=len(idx), radius_mm=radius, fit_rms_mm=round(float(fit), 4))
+        safe = None
+        if patient_tree is not None:
+            support = []
+            for g in groups:
+                sel = idx[g[idx]]
+                if len(sel) == 0:
+                    support.append(0.0)
+                    continue
+                d = patient_tree.query(moved[sel], distance_upper_bound=local.support_mm)[0]
+                support.append(float(np.mean(np.isfinite(d))))
+            attrs["support"] = round(min(support), 4)
+            if min(support) < local.min_support:
+                flags.append("unsupported")
+            if beam is not None and aperture is not None:
+                win = check(patient_tree, position, beam, aperture, probe)
+                attrs.update(
+                    clearance_mm=round(win.clearance_mm, 3),
+                    shadow=round(win.shadow, 4),
+                    centre_clear=win.centre_clear,
+                )
+                if not win.in_window:
+                    flags.append("over_bone" if not win.centre_clear else "shadowed")
+            else:
+                flags.append("no_direction")
+            safe = not (
+                {"few_points", "unsupported", "over_bone", "shadowed", "no_direction"} & set(flags)
+            )
+        if aperture is not None:
+            attrs["aperture"] = aperture.round(6).tolist()
+        attrs["flags"] = flags
+        out.append(Waypoint(w.id, position, w.side, w.space, beam, safe, attrs))
+    return Path(out)

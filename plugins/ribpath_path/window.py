@@ -1,0 +1,68 @@
+"""The acoustic-window check: does a probe placed at a waypoint look between the bones?
+
+A linear probe of ``aperture_mm`` (along the intercostal space) by ``elevation_mm`` sends its
+beam along the waypoint's ``direction``. The aperture is cut into ``elements`` lines; a line is
+shadowed when any bone or cartilage point lies within the elevation slab around it, within
+``depth_mm`` of the waypoint along the beam. A waypoint is in the window when the probe's
+centre line is clear and no more than ``max_shadow`` of the aperture is shadowed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+# a point cloud sampled ~1 mm apart still blocks the line between two of its points
+POINT_TOLERANCE_MM = 0.75
+
+
+@dataclass(frozen=True)
+class Probe:
+    aperture_mm: float = 38.4
+    elevation_mm: float = 4.0
+    depth_mm: float = 30.0
+    elements: int = 32
+    max_shadow: float = 0.5
+
+
+@dataclass(frozen=True)
+class Window:
+    clearance_mm: float  # from the beam slab to the nearest bone under the aperture (< 0: inside)
+    shadow: float  # share of the aperture's lines that meet bone
+    centre_clear: bool  # the probe's centre line meets no bone
+    in_window: bool
+
+
+def probe_frame(beam: np.ndarray, aperture: np.ndarray) -> np.ndarray:
+    """Rows: along the aperture, across it (elevation), along the beam; orthonormal."""
+    w = np.asarray(beam, float) / np.linalg.norm(beam)
+    u = np.asarray(aperture, float) - (np.asarray(aperture, float) @ w) * w
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(w, u), w])
+
+
+def check(
+    tree: cKDTree, position: np.ndarray, beam: np.ndarray, aperture: np.ndarray, probe: Probe
+) -> Window:
+    """The window at one waypoint against the bone points held by ``tree``."""
+    half = probe.aperture_mm / 2
+    reach = float(np.sqrt(half**2 + probe.depth_mm**2 + (probe.elevation_mm + 20) ** 2))
+    near = tree.data[tree.query_ball_point(position, reach)]
+    local = (near - position) @ probe_frame(beam, aperture).T
+    u, v, w = local.T
+    under = (np.abs(w) <= probe.depth_mm) & (np.abs(u) <= half + POINT_TOLERANCE_MM)
+    if not under.any():
+        return Window(float("inf"), 0.0, True, True)
+    u, v = u[under], v[under]
+    slab = probe.elevation_mm / 2
+    clearance = float(np.abs(v).min() - slab)
+    pitch = probe.aperture_mm / probe.elements
+    centres = (np.arange(probe.elements) + 0.5) * pitch - half
+    width = max(pitch / 2, POINT_TOLERANCE_MM)
+    in_slab = np.abs(v) <= slab
+    hit = np.abs(u[in_slab][None, :] - centres[:, None]) <= width
+    shadow = float(hit.any(axis=1).mean()) if in_slab.any() else 0.0
+    centre_clear = not bool((in_slab & (np.abs(u) <= max(slab, POINT_TOLERANCE_MM))).any())
+    return Window(clearance, shadow, centre_clear, centre_clear and shadow <= probe.max_shadow)
