@@ -122,7 +122,12 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
         raise DataError("the transform gave no finite position for every template point")
     labels, names = _labels(cloud)
     fixed = inputs.get("fixed")
-    patient = np.asarray(fixed.points, float) if fixed is not None else None
+    patient = cartilage = None
+    if fixed is not None:
+        patient = np.asarray(fixed.points, float)
+        fixed_labels, fixed_names = _labels(fixed)
+        sternum = [v for v, n in fixed_names.items() if n == "sternum"]
+        cartilage = patient if fixed_labels is None else patient[~np.isin(fixed_labels, sternum)]
     local = Local(
         p.radius_mm,
         p.max_radius_mm,
@@ -132,7 +137,9 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
         p.support_mm,
         p.min_support,
     )
-    path = transfer(inputs["waypoints"], template, moved, labels, names, patient, local, p.probe())
+    path = transfer(
+        inputs["waypoints"], template, moved, labels, names, patient, cartilage, local, p.probe()
+    )
     flags: dict[str, int] = {}
     for w in path.waypoints:
         for f in w.attrs["flags"]:

@@ -49,12 +49,18 @@ def transfer(
     labels: np.ndarray | None,
     names: dict[int, str],
     patient: np.ndarray | None,
+    cartilage: np.ndarray | None,
     local: Local,
     probe: Probe,
 ) -> Path:
-    """Carry every waypoint of ``path``; ``moved[i]`` is where ``template[i]`` registered to."""
+    """Carry every waypoint of ``path``; ``moved[i]`` is where ``template[i]`` registered to.
+
+    ``patient`` is the patient's bone cloud (the window check); ``cartilage`` its cartilage
+    part (the support check: a sternum plane beside a missing cartilage is no evidence of it).
+    """
     tree = cKDTree(template)
     patient_tree = cKDTree(patient) if patient is not None and len(patient) else None
+    support_tree = cKDTree(cartilage) if cartilage is not None and len(cartilage) else None
     out = []
     for w in path.waypoints:
         groups = _members(w, len(template), labels, names)
@@ -95,7 +101,10 @@ def transfer(
                 if len(sel) == 0:
                     support.append(0.0)
                     continue
-                d = patient_tree.query(moved[sel], distance_upper_bound=local.support_mm)[0]
+                if support_tree is None:
+                    support.append(0.0)
+                    continue
+                d = support_tree.query(moved[sel], distance_upper_bound=local.support_mm)[0]
                 support.append(float(np.mean(np.isfinite(d))))
             attrs["support"] = round(min(support), 4)
             if min(support) < local.min_support:

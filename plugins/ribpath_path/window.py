@@ -4,7 +4,9 @@ A linear probe of ``aperture_mm`` (along the intercostal space) by ``elevation_m
 beam along the waypoint's ``direction``. The aperture is cut into ``elements`` lines; a line is
 shadowed when any bone or cartilage point lies within the elevation slab around it, within
 ``depth_mm`` of the waypoint along the beam. A waypoint is in the window when the probe's
-centre line is clear and no more than ``max_shadow`` of the aperture is shadowed.
+centre line is clear and no more than ``max_shadow`` of the aperture is shadowed (an aperture
+end over the sternum beside a medial waypoint shadows up to a third of it). The clearance is
+the gap between the beam slab and the nearest bone under the aperture's central half.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ class Probe:
 
 @dataclass(frozen=True)
 class Window:
-    clearance_mm: float  # from the beam slab to the nearest bone under the aperture (< 0: inside)
+    clearance_mm: float  # beam slab to the nearest bone under the aperture's central half
     shadow: float  # share of the aperture's lines that meet bone
     centre_clear: bool  # the probe's centre line meets no bone
     in_window: bool
@@ -57,7 +59,8 @@ def check(
         return Window(float("inf"), 0.0, True, True)
     u, v = u[under], v[under]
     slab = probe.elevation_mm / 2
-    clearance = float(np.abs(v).min() - slab)
+    central = np.abs(u) <= half / 2
+    clearance = float(np.abs(v[central]).min() - slab) if central.any() else float("inf")
     pitch = probe.aperture_mm / probe.elements
     centres = (np.arange(probe.elements) + 0.5) * pitch - half
     width = max(pitch / 2, POINT_TOLERANCE_MM)

@@ -1,0 +1,176 @@
+"""Path planning, transfer and its safety flags, evaluation, and the cohort benchmark."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ribpath.errors import RibpathError
+from ribpath.pipeline import run_source
+from ribpath.registry import Registry
+from ribpath.scene import LinearTransform, labelled_points, label_names
+
+SEED = 7
+
+
+@pytest.fixture(scope="module")
+def registry() -> Registry:
+    return Registry(only={"ribpath_phantom", "ribpath_path"})
+
+
+@pytest.fixture(scope="module")
+def subject(registry):
+    """One subject as template (body frame) and as patient (robot frame): the same anatomy,
+    so the true template -> patient map is the patient's pose."""
+    template = run_source(registry, "phantom.template", {"seed": SEED, "spacing_mm": 4.0})
+    patient = run_source(registry, "phantom.patient", {"seed": SEED, "frames": 0})
+    return template, patient, LinearTransform(np.array(patient.get("gt_anatomy").data["pose"]))
+
+
+def _run(registry, method_id, inputs, **values):
+    method = registry.method(method_id)
+    out, _ = registry.run_method(method, inputs, registry.make_params(method, values, "t"), "t")
+    return out
+
+
+def _plan(registry, template):
+    return _run(
+        registry,
+        "path.intercostal",
+        {
+            "cartilage_points": template.get("gt_cartilage_surface").data,
+            "gt_waypoints": template.get("gt_waypoints").data,
+        },
+    )
+
+
+def test_planning_follows_the_protocol_the_truth_is_defined_by(registry, subject):
+    template, _, _ = subject
+    out = _plan(registry, template)
+    path, truth = out["waypoints"], template.get("gt_waypoints").data.by_id()
+    assert sorted(w.id for w in path.waypoints) == sorted(truth)
+    for w in path.waypoints:
+        t = truth[w.id]
+        assert (w.side, w.space) == (t.side, t.space)
+        assert np.linalg.norm(w.position - t.position) < 3.0, w.id
+        assert w.direction @ t.direction > 0.9, w.id  # the beam goes into the body
+        assert abs(w.direction @ np.array(w.attrs["aperture"])) < 1e-6
+        assert np.array(w.attrs["aperture"]) @ np.array(t.attrs["aperture"]) > 0.85, w.id
+    assert out["metrics"]["planning_error_mean_mm"] < 1.5
+
+
+def _transfer(registry, template, patient, transform, fixed=None):
+    return _run(
+        registry,
+        "transfer.local-rigid",
+        {
+            "waypoints": _plan(registry, template)["waypoints"],
+            "moving": template.get("gt_cartilage_surface").data,
+            "transform": transform,
+            "fixed": patient.get("gt_cartilage_surface").data if fixed is None else fixed,
+        },
+    )
+
+
+def _evaluate(registry, patient, path):
+    return _run(
+        registry,
+        "evaluation.ground-truth",
+        {
+            "waypoints": path,
+            "gt_waypoints": patient.get("gt_waypoints").data,
+            "gt_surface": patient.get("gt_cartilage_surface").data,
+        },
+    )["table"]
+
+
+def test_the_true_map_transfers_every_waypoint_safe_and_in_the_window(registry, subject):
+    template, patient, truth_map = subject
+    out = _transfer(registry, template, patient, truth_map)
+    assert all(w.safe for w in out["waypoints"].waypoints), out["diagnostics"]
+    assert out["metrics"]["fit_rms_mean_mm"] < 1e-6
+    table = _evaluate(registry, patient, out["waypoints"])
+    assert table["path_error_mm"]["mean"] < 1.5  # the planning error alone
+    assert table["in_window_rate"] == 1.0
+
+
+def test_a_bad_transform_gets_every_waypoint_off_the_window_flagged(registry, subject):
+    template, patient, truth_map = subject
+    shift = np.eye(4)
+    shift[2, 3] = 7.0  # 7 mm head-wards in the body frame: onto the cartilage above
+    bad = LinearTransform(truth_map.matrix @ shift)
+    out = _transfer(registry, template, patient, bad)
+    table = _evaluate(registry, patient, out["waypoints"])
+    assert table["outside_window"] >= 6
+    assert table["outside_flagged"] == table["outside_window"]
+    unsafe = [w for w in out["waypoints"].waypoints if w.safe is False]
+    assert all({"over_bone", "shadowed"} & set(w.attrs["flags"]) for w in unsafe)
+
+
+def test_waypoints_next_to_a_branch_the_sweep_missed_are_unsupported(registry, subject):
+    template, patient, truth_map = subject
+    surface = patient.get("gt_cartilage_surface").data
+    names = label_names(surface)
+    labels = np.asarray(surface.point_data["label"])
+    keep = labels != {n: v for v, n in names.items()}["L3"]
+    fixed = labelled_points(np.asarray(surface.points)[keep], labels[keep], names)
+    out = _transfer(registry, template, patient, truth_map, fixed)
+    for w in out["waypoints"].waypoints:
+        depends = w.side == "L" and "3" in w.space
+        assert ("unsupported" in w.attrs["flags"]) == depends, (w.id, w.attrs["support"])
+        assert w.safe is not depends
+
+
+def test_planning_refuses_an_unlabelled_cloud_naming_the_plugin(registry, subject):
+    template, _, _ = subject
+    cloud = labelled_points(
+        np.asarray(template.get("gt_cartilage_surface").data.points)[:500],
+        np.ones(500, int),
+        {1: "L2"},
+    )
+    with pytest.raises(RibpathError, match=r"ribpath_path.*no 'L3' label"):
+        _run(registry, "path.intercostal", {"cartilage_points": cloud})
+
+
+def _strip_seconds(value):
+    if isinstance(value, dict):
+        return {k: _strip_seconds(v) for k, v in value.items() if not k.startswith("seconds")}
+    if isinstance(value, list):
+        return [_strip_seconds(v) for v in value]
+    return value
+
+
+def test_benchmark_gives_the_same_json_locally_and_on_a_dask_local_cluster(tmp_path):
+    from ribpath.cli import main
+
+    common = [
+        "benchmark",
+        "--templates",
+        "1",
+        "--patients",
+        "1",
+        "--seed",
+        "0",
+        "--frames",
+        "300",
+        "--template-set",
+        "spacing_mm=2",
+        "--segmentation",
+        "usseg.ground-truth",
+        "--methods",
+        "registration.icp,registration.dense-graph",
+    ]
+    for executor in ("local", "dask"):
+        out = tmp_path / executor
+        args = [*common, "-o", str(out), "--json", str(tmp_path / f"{executor}.json")]
+        assert main([*args, "--executor", executor, "--workers", "2"]) == 0
+        assert (out / "report.html").stat().st_size > 10_000
+        rows = (out / "pairs.csv").read_text().splitlines()
+        assert len(rows) == 3 and rows[0].startswith("method,")
+    local, dask = (json.loads((tmp_path / f"{e}.json").read_text()) for e in ("local", "dask"))
+    assert _strip_seconds(local) == _strip_seconds(dask)
+    methods = local["methods"]
+    assert set(methods) == {"registration.icp", "registration.dense-graph"}
+    assert len(methods["registration.icp"]["pairs"][0]["per_waypoint_mm"]) == 18
