@@ -34,6 +34,19 @@ class CtParams(Params):
     point_spacing_mm: float = Field(
         1.0, ge=0.3, le=5, description="mean spacing of the Poisson-disk sampled points (mm)"
     )
+    facing_deg: float = Field(
+        60.0,
+        gt=0,
+        le=180,
+        description="keep the surface whose outward normal is within this angle of anterior, "
+        "the face a probe on the chest images (180: the whole surface)",
+    )
+    anterior: tuple[float, float, float] = Field(
+        (0.0, -1.0, 0.0), description="towards the chest wall's front in the CT frame (LPS: -y)"
+    )
+    neighbours: bool = Field(
+        True, description="also cartilages 1 and 6 (L1, L6, R1, R6), which a sweep images too"
+    )
     min_bone_ml: float = Field(
         2.0, ge=0, le=100, description="bone components smaller than this are noise (ml)"
     )

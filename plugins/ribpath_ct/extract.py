@@ -11,12 +11,15 @@ import pyvista as pv
 import SimpleITK as sitk
 from scipy import ndimage
 
-from ribpath.geometry import chamfer
+from ribpath.geometry import nearest_distances
 from ribpath.scene import label_names, labelled_points, labelmap_names
 
 BONE, STERNUM, OTHER_CARTILAGE = 1, 2, 3
 ROI = [f"{s}{k}" for s in "LR" for k in (2, 3, 4, 5)]
 LABEL_OF = {name: 10 + i for i, name in enumerate(ROI)}  # L2..L5 = 10..13, R2..R5 = 14..17
+# the cartilages just above and below the ROI, which a sweep over 2-5 images as well
+NEIGHBOURS = [f"{s}{k}" for s in "LR" for k in (1, 6)]
+LABEL_OF.update({name: 18 + i for i, name in enumerate(NEIGHBOURS)})  # L1, L6, R1, R6
 NAMES = {BONE: "bone", STERNUM: "sternum", OTHER_CARTILAGE: "cartilage_other"}
 NAMES.update({v: f"cartilage_{k}" for k, v in LABEL_OF.items()})
 CONTACT_MM = 3.0
@@ -152,7 +155,10 @@ def extract(
     mesh = _bone_mesh(cage | sternum, work)
     times["mesh_s"] = time.perf_counter() - t
 
-    metrics = _scores(labels, label_img, cloud, found, gt_labels, gt_surface)
+    seen = None
+    if gt_surface is not None and p.facing_deg < 180:  # a little inside the cone P_ct keeps
+        seen = facing_part(gt_surface, np.asarray(p.anterior), max(1.0, p.facing_deg - 10))
+    metrics = _scores(labels, label_img, cloud, found, gt_labels, gt_surface, seen)
     names = {str(k): v for k, v in NAMES.items()}
     return {
         "cartilage_points": cloud,
@@ -219,11 +225,12 @@ def _cartilages(smooth, sternum, cage, small_bone, p, h, rim):
             region = ndimage.binary_dilation(
                 comp[box] == c, _ball(pad - 1), mask=grow[box] & ~(cage[box] | sternum[box])
             )
-            value = LABEL_OF[f"{side}{k}"] if 2 <= k <= 5 else OTHER_CARTILAGE
+            name = f"{side}{k}"
+            value = LABEL_OF.get(name, OTHER_CARTILAGE)
             target = labels[box]
             target[region & (target == 0)] = value
-            if 2 <= k <= 5:
-                found[f"{side}{k}"] = value
+            if name in LABEL_OF:
+                found[name] = value
     diag["cartilage_components"] = int(sum(len(v) for v in sides.values()))
     return found, labels, diag
 
@@ -288,9 +295,12 @@ def _level(smooth: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
 
 def _point_cloud(smooth, labels, found, p, work) -> pv.PolyData:
     """Iso-surface of each structure at the level half way to its surroundings (sub-voxel),
-    Poisson-disk sampled (open3d) at ``point_spacing_mm``."""
+    Poisson-disk sampled (open3d) at ``point_spacing_mm``; only the part whose outward normal
+    lies within ``facing_deg`` of ``anterior`` (what a probe on the chest sees, as in P_us)."""
     pts, labs, names = [], [], {}
-    targets = [(name, LABEL_OF[name]) for name in ROI if name in found] + [("sternum", STERNUM)]
+    wanted = ROI + (NEIGHBOURS if p.neighbours else [])
+    targets = [(n, LABEL_OF[n]) for n in wanted if n in found] + [("sternum", STERNUM)]
+    anterior = np.asarray(p.anterior, float) / np.linalg.norm(p.anterior)
     objects = ndimage.find_objects(labels)
     spacing, origin = np.array(work.GetSpacing()), np.array(work.GetOrigin())
     o3d.utility.random.seed(p.seed)
@@ -315,12 +325,42 @@ def _point_cloud(smooth, labels, found, p, work) -> pv.PolyData:
         if name != "sternum":  # drop the faces a cartilage shares with its rib and the sternum
             bone = ndimage.binary_dilation(np.isin(lab, [BONE, STERNUM]), iterations=1)
             xyz = xyz[~_lookup(bone, xyz - corner + origin, work)]
+        if p.facing_deg < 180:
+            outward = _outward(vol, xyz - corner, spacing)
+            xyz = xyz[outward @ anterior >= np.cos(np.radians(p.facing_deg))]
         pts.append(xyz)
         labs.append(np.full(len(xyz), out_value))
         names[out_value] = name
     if not pts:
         raise ValueError("no cartilage or sternum surface could be extracted")
     return labelled_points(np.concatenate(pts), np.concatenate(labs), names)
+
+
+def _outward(vol: np.ndarray, local: np.ndarray, spacing: np.ndarray) -> np.ndarray:
+    """Unit outward normals (down the intensity gradient) at points ``local`` mm from the
+    corner of the (z, y, x) array ``vol``."""
+    idx = (local / spacing)[:, ::-1].T  # (z, y, x) continuous indices
+    grad = [ndimage.map_coordinates(g, idx, order=1, mode="nearest") for g in np.gradient(vol)]
+    n = -np.stack(grad[::-1], axis=1) / spacing
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+
+
+def facing_part(surface: pv.PolyData, anterior: np.ndarray, facing_deg: float) -> np.ndarray:
+    """Mask of a phantom surface's points facing ``anterior`` within ``facing_deg``: the
+    outward direction is from the centre of each cross-section ring (same label, fraction)."""
+    pts = np.asarray(surface.points, float)
+    keys = np.stack(
+        [np.asarray(surface.point_data["label"]), np.asarray(surface.point_data["fraction"])], 1
+    )
+    _, ring = np.unique(keys, axis=0, return_inverse=True)
+    ring = ring.ravel()
+    centre = np.zeros((ring.max() + 1, 3))
+    np.add.at(centre, ring, pts)
+    centre /= np.bincount(ring)[:, None]
+    out = pts - centre[ring]
+    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
+    a = np.asarray(anterior, float) / np.linalg.norm(anterior)
+    return out @ a >= np.cos(np.radians(facing_deg))
 
 
 def _lookup(mask: np.ndarray, xyz: np.ndarray, img: sitk.Image) -> np.ndarray:
@@ -341,10 +381,12 @@ def _bone_mesh(mask: np.ndarray, work: sitk.Image) -> pv.PolyData:
     return surf.decimate(0.7) if surf.n_faces > 2000 else surf
 
 
-def _scores(labels, label_img, cloud, found, gt_labels, gt_surface) -> dict[str, float]:
+def _scores(labels, label_img, cloud, found, gt_labels, gt_surface, seen) -> dict[str, float]:
     """Dice of cartilages 2-5 and branch-label accuracy against the phantom's labels; Chamfer
-    distance of P_ct to the true surfaces."""
-    out: dict[str, float] = {"cartilages_found": float(len(found))}
+    distance of P_ct to the true surfaces: P_ct to the whole surface, and the part of the
+    surface P_ct should hold (``seen``, a mask; all of it when None) to P_ct."""
+    roi = {k: v for k, v in found.items() if k in ROI}
+    out: dict[str, float] = {"cartilages_found": float(len(roi))}
     if gt_labels is not None:
         gt = sitk.GetArrayFromImage(
             sitk.Resample(gt_labels, label_img, sitk.Transform(), sitk.sitkNearestNeighbor, 0)
@@ -356,19 +398,22 @@ def _scores(labels, label_img, cloud, found, gt_labels, gt_surface) -> dict[str,
             if k.startswith("cartilage_") and k.split("_")[1] in ROI
         }
         truth = np.isin(gt, list(want))
-        ours = np.isin(labels, list(LABEL_OF.values()))
+        ours = np.isin(labels, [LABEL_OF[n] for n in ROI])
         out["dice_cartilage"] = float(2 * (truth & ours).sum() / max(1, truth.sum() + ours.sum()))
         right = 0
-        for name, value in found.items():
+        for name, value in roi.items():
             votes = gt[labels == value]
             votes = votes[np.isin(votes, list(want))]
             if len(votes) and want[int(np.bincount(votes).argmax())] == name:
                 right += 1
-        out["branch_labels_correct"] = right / max(1, len(found))
+        out["branch_labels_correct"] = right / max(1, len(roi))
     if gt_surface is not None:
         names = label_names(gt_surface)
         ours_names = label_names(cloud)
         in_bone = np.isin(labels, [BONE, STERNUM])
+        gt_points = np.asarray(gt_surface.points)
+        gt_labels_ = np.asarray(gt_surface.point_data["label"])
+        seen = np.ones(len(gt_points), bool) if seen is None else seen
         dists = []
         for value, name in ours_names.items():
             if name == "sternum":
@@ -377,9 +422,10 @@ def _scores(labels, label_img, cloud, found, gt_labels, gt_surface) -> dict[str,
             if not gv:
                 continue
             a = cloud.points[cloud.point_data["label"] == value]
-            b = gt_surface.points[gt_surface.point_data["label"] == gv[0]]
-            b = b[~_lookup(in_bone, b, label_img)]  # the part inside rib or sternum is not seen
-            dists.append(chamfer(a, b))
+            b = gt_points[gt_labels_ == gv[0]]
+            b_seen = gt_points[(gt_labels_ == gv[0]) & seen]
+            b_seen = b_seen[~_lookup(in_bone, b_seen, label_img)]  # inside rib/sternum: unseen
+            dists.append((nearest_distances(a, b).mean() + nearest_distances(b_seen, a).mean()) / 2)
         if dists:
             out["chamfer_mm"] = float(np.mean(dists))
     return out

@@ -12,6 +12,7 @@ from ribpath.registry import Registry
 from ribpath.scene import attach_label_names, label_names
 
 EXPECTED = {"L2", "L3", "L4", "L5", "R2", "R3", "R4", "R5", "sternum"}
+NEIGHBOURS = {"L1", "L6", "R1", "R6"}  # imaged by a sweep over 2-5 as well
 
 
 @pytest.fixture(scope="module")
@@ -48,18 +49,33 @@ def test_cartilages_match_the_phantom_at_1mm(extracted):
     assert m["branch_labels_correct"] == 1.0
     assert m["chamfer_mm"] <= 0.5
     cloud = extracted["cartilage_points"]
-    assert set(label_names(cloud).values()) == EXPECTED
+    assert set(label_names(cloud).values()) == EXPECTED | NEIGHBOURS
     assert extracted["bone_mesh"].n_faces > 1000
 
 
 def test_left_and_right_are_anatomical(extracted, template):
     cloud = extracted["cartilage_points"]
     names = label_names(cloud)
-    sternum_x = cloud.points[cloud.point_data["label"] == 9][:, 0].mean()
+    sternum = {n: v for v, n in names.items()}["sternum"]
+    sternum_x = cloud.points[cloud.point_data["label"] == sternum][:, 0].mean()
     for value, name in names.items():
         if name != "sternum":
             x = cloud.points[cloud.point_data["label"] == value][:, 0].mean()
             assert (x > sternum_x) == (name[0] == "L"), name  # LPS: +x is the patient's left
+
+
+def test_the_cloud_is_the_face_a_probe_on_the_chest_sees(extracted, template):
+    from scipy.spatial import cKDTree
+
+    from ribpath_ct.extract import facing_part
+
+    cloud, truth = extracted["cartilage_points"], template.get("gt_cartilage_surface").data
+    front = facing_part(truth, np.array([0.0, -1.0, 0.0]), 75.0)  # LPS: anterior is -y
+    names = label_names(cloud)
+    branches = np.isin(cloud.point_data["label"], [v for v, n in names.items() if n[1] in "2345"])
+    _, nearest = cKDTree(truth.points).query(cloud.points[branches])
+    assert front[nearest].mean() > 0.95
+    assert front.mean() < 0.5  # while most of the true surface faces elsewhere
 
 
 def test_any_direction_matrix_gives_the_same_cartilages(registry, template, extracted):
