@@ -151,6 +151,12 @@ def run_pair(
 Submit = Callable[..., Any]
 
 
+def tasks(c: Cohort) -> int:
+    """How many tasks a cohort runs (for progress)."""
+    pairs = len(c.templates) * len(c.patients) * len(c.methods) * len(c.segmentations)
+    return len(c.templates) + len(c.patients) * len(c.segmentations) + pairs
+
+
 def _execute(c: Cohort, submit: Submit, gather: Callable[[list], list]) -> dict[str, Any]:
     """Prepare every template and patient, then every pair; ``submit`` returns futures (or
     values) that later ``submit`` calls may take as arguments."""
@@ -179,8 +185,10 @@ def _thread_env(threads: int) -> dict[str, str]:
     return {n: str(threads) for n in names}
 
 
-def run_local(c: Cohort, threads: int = 1) -> dict[str, Any]:
-    """In one worker process of this machine, one task at a time."""
+def run_local(
+    c: Cohort, threads: int = 1, tick: Callable[[], None] = lambda: None
+) -> dict[str, Any]:
+    """In one worker process of this machine, one task at a time; ``tick`` after each."""
     import multiprocessing
     import os
     from concurrent.futures import ProcessPoolExecutor
@@ -189,14 +197,24 @@ def run_local(c: Cohort, threads: int = 1) -> dict[str, Any]:
     os.environ.update(_thread_env(threads))
     try:
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-            return _execute(c, lambda f, *a: pool.submit(f, *a).result(), list)
+
+            def submit(f: Callable, *a: Any) -> Any:
+                result = pool.submit(f, *a).result()
+                tick()
+                return result
+
+            return _execute(c, submit, list)
     finally:
         os.environ.clear()
         os.environ.update(saved)
 
 
 def run_dask(
-    c: Cohort, scheduler: str | None = None, workers: int = 2, threads: int = 1
+    c: Cohort,
+    scheduler: str | None = None,
+    workers: int = 2,
+    threads: int = 1,
+    tick: Callable[[], None] = lambda: None,
 ) -> dict[str, Any]:
     """On dask.distributed: a ``LocalCluster`` of ``workers`` single-task processes, or the
     cluster at ``scheduler`` (its workers need ribpath and the same plugins installed, and
@@ -215,7 +233,13 @@ def run_dask(
         )
     client = Client(scheduler or cluster)
     try:
-        return _execute(c, lambda f, *a: client.submit(f, *a, pure=False), client.gather)
+
+        def submit(f: Callable, *a: Any) -> Any:
+            future = client.submit(f, *a, pure=False)
+            future.add_done_callback(lambda _: tick())
+            return future
+
+        return _execute(c, submit, client.gather)
     finally:
         client.close()
         if cluster is not None:
@@ -248,9 +272,11 @@ def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
                 "pairs": rows,
             }
     ranking = sorted(methods, key=lambda k: methods[k]["mean_mm"])
-    stage_metrics = {}
+    stage_metrics: dict[str, dict[str, list]] = {}
+    seconds: dict[str, list] = {}
     for prep in raw["prepared"]:
         for step in prep["steps"]:
+            seconds.setdefault(step["stage"], []).append(step["seconds"])
             for k, v in step["metrics"].items():
                 if isinstance(v, int | float):
                     stage_metrics.setdefault(step["stage"], {}).setdefault(k, []).append(v)
@@ -265,9 +291,7 @@ def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
                 st: {k: float(np.mean(v)) for k, v in ms.items()}
                 for st, ms in stage_metrics.items()
             },
-            "seconds_prepare": {
-                st["stage"]: st["seconds"] for prep in raw["prepared"] for st in prep["steps"]
-            },
+            "seconds_prepare": {st: float(np.mean(v)) for st, v in seconds.items()},
         }
     )
 

@@ -184,6 +184,7 @@ def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
         run_dask,
         run_local,
         summarise,
+        tasks,
         write_outputs,
     )
     from ribpath.pipeline import parse_sets
@@ -211,12 +212,18 @@ def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
         pipeline=args.pipeline,
     )
     check_cohort(registry, cohort)
-    n = len(cohort.templates) * len(cohort.patients) * len(methods) * len(cohort.segmentations)
-    with console.status(f"benchmark: {n} runs on the {args.executor} executor"):
+    from rich.progress import Progress
+
+    with Progress(console=console, transient=True) as progress:
+        bar = progress.add_task(f"benchmark ({args.executor})", total=tasks(cohort))
+
+        def tick() -> None:
+            progress.advance(bar)
+
         if args.executor == "dask":
-            raw = run_dask(cohort, args.scheduler, args.workers, args.threads)
+            raw = run_dask(cohort, args.scheduler, args.workers, args.threads, tick)
         else:
-            raw = run_local(cohort, args.threads)
+            raw = run_local(cohort, args.threads, tick)
     summary = summarise(cohort, raw)
     out = FsPath(args.output)
     paths = write_outputs(summary, out)

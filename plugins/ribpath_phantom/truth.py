@@ -85,11 +85,39 @@ def cartilage_surface(anatomy: Anatomy, pose: np.ndarray) -> pv.PolyData:
     return poly
 
 
+def visible_start(anatomy: Anatomy, tube: Tube) -> float:
+    """Fraction at which a cartilage leaves the sternum (its sternal end sits in a notch)."""
+    f = np.linspace(0, 1, 401)
+    outside = anatomy.tubes["sternum"].locate(tube.at(f)[0])[0] > 0
+    return float(f[np.argmax(outside)]) if outside.any() else 0.0
+
+
+def front_centroids(
+    anatomy: Anatomy, tube: Tube, n: int, pose: np.ndarray, facing_deg: float = 60.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids of the front face of ``n`` equal pieces of a cartilage's visible length (from
+    the sternum's edge outwards), deformed and posed, and the pieces' centre fractions. The
+    front face is the surface whose outward direction lies within ``facing_deg`` of the body's
+    anterior (-y): the part a probe on the chest sees, which P_ct and P_us hold."""
+    start = visible_start(anatomy, tube)
+    edges = start + (1 - start) * np.arange(n + 1) / n
+    out = []
+    for j in range(n):
+        f = np.linspace(edges[j], edges[j + 1], 24)
+        a = np.arange(72) * (2 * np.pi / 72)
+        ff, aa = (x.reshape(-1) for x in np.meshgrid(f, a, indexing="ij"))
+        pts = tube.surface(ff, aa)
+        outward = _unit(pts - tube.at(ff)[0])
+        front = outward @ np.array([0.0, -1.0, 0.0]) >= np.cos(np.radians(facing_deg))
+        out.append(_place(anatomy, pts[front], pose).mean(axis=0))
+    return np.array(out), (edges[:-1] + edges[1:]) / 2
+
+
 def waypoints(anatomy: Anatomy, pose: np.ndarray) -> Path:
-    """The 18 ground-truth waypoints by the paper's protocol (section V-D): each bounding
-    cartilage of a space is cut into ``n`` equal lengths from its sternal end, and waypoint ``j``
-    is the midpoint of the two cartilages' centreline points at the centres of their ``j``-th
-    pieces (fraction (2j - 1) / 2n), where a k-means of each cartilage puts its centroids.
+    """The 18 ground-truth waypoints by the paper's protocol (section V-D) on the cartilages'
+    front faces: each bounding cartilage's visible length is cut into ``n`` equal pieces from
+    the sternum, and waypoint ``j`` is the midpoint of the two cartilages' front-face centroids
+    of their ``j``-th pieces, where a k-means of each cartilage's cloud puts its centroids.
 
     ``direction`` is the probe beam (into the body); ``attrs["aperture"]`` the direction along
     the space (the mean tangent of the two cartilages, pointing away from the sternum).
@@ -100,13 +128,13 @@ def waypoints(anatomy: Anatomy, pose: np.ndarray) -> Path:
         for (upper, lower), n in SPACES.items():
             a = anatomy.tubes[f"cartilage_{side}{upper}"]
             b = anatomy.tubes[f"cartilage_{side}{lower}"]
-            f = (2 * np.arange(1, n + 1) - 1) / (2 * n)
-            ca, na = a.at(f)[:2]
-            cb, nb = b.at(f)[:2]
-            mid = _place(anatomy, (ca + cb) / 2, pose)
-            beam = _unit(-(na + nb) @ r.T)
-            ahead = _place(anatomy, (a.at(f + 0.02)[0] + b.at(f + 0.02)[0]) / 2, pose)
-            behind = _place(anatomy, (a.at(f - 0.02)[0] + b.at(f - 0.02)[0]) / 2, pose)
+            ca, fa = front_centroids(anatomy, a, n, pose)
+            cb, fb = front_centroids(anatomy, b, n, pose)
+            mid = (ca + cb) / 2
+            beam = _unit(-(a.at(fa)[1] + b.at(fb)[1]) @ r.T)
+            ahead = _place(anatomy, (a.at(fa + 0.02)[0] + b.at(fb + 0.02)[0]) / 2, pose)
+            behind = _place(anatomy, (a.at(fa - 0.02)[0] + b.at(fb - 0.02)[0]) / 2, pose)
+            f = (fa + fb) / 2
             along = ahead - behind
             along = _unit(along - np.sum(along * beam, axis=1, keepdims=True) * beam)
             for j in range(n):

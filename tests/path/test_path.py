@@ -35,12 +35,29 @@ def _run(registry, method_id, inputs, **values):
     return out
 
 
+def front_face(surface):
+    """What P_ct holds of the true surface: the front face, outside the sternal notches."""
+    from ribpath_ct.extract import facing_part
+    from ribpath_phantom import make_anatomy
+    from ribpath_phantom.truth import visible_start
+
+    anatomy = make_anatomy(SEED)
+    names = label_names(surface)
+    labels = np.asarray(surface.point_data["label"])
+    keep = facing_part(surface, np.array([0.0, -1.0, 0.0]), 60.0)
+    for value, name in names.items():
+        if name != "sternum":
+            start = visible_start(anatomy, anatomy.tubes[f"cartilage_{name}"])
+            keep &= ~((labels == value) & (surface.point_data["fraction"] < start))
+    return labelled_points(np.asarray(surface.points)[keep], labels[keep], names)
+
+
 def _plan(registry, template):
     return _run(
         registry,
         "path.intercostal",
         {
-            "cartilage_points": template.get("gt_cartilage_surface").data,
+            "cartilage_points": front_face(template.get("gt_cartilage_surface").data),
             "gt_waypoints": template.get("gt_waypoints").data,
         },
     )
@@ -67,7 +84,7 @@ def _transfer(registry, template, patient, transform, fixed=None):
         "transfer.local-rigid",
         {
             "waypoints": _plan(registry, template)["waypoints"],
-            "moving": template.get("gt_cartilage_surface").data,
+            "moving": front_face(template.get("gt_cartilage_surface").data),
             "transform": transform,
             "fixed": patient.get("gt_cartilage_surface").data if fixed is None else fixed,
         },
