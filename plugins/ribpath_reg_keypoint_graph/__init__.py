@@ -1,0 +1,141 @@
+"""Keypoint skeleton-graph registration (Jiang et al., RAL 2023): ``registration.keypoint-graph``.
+
+The predecessor of the dense skeleton graph. After the coarse alignment, P_us is split into
+its cartilage branches (DBSCAN per side) and each piece is paired with the aligned template
+branch it lies on. Each branch pair gives skeleton keypoints (slab centroids along the branch
+from its sternal end) that correspond by index; a thin-plate spline through the keypoint pairs
+(SciPy ``RBFInterpolator``, smoothed) is the non-rigid map. Template branches with no patient
+piece have no keypoints and follow the spline's extrapolation: they are reported.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+from scipy.interpolate import RBFInterpolator
+
+from ribpath import DataError, Method, Params, hookimpl
+from ribpath.geometry import check_cloud
+from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
+
+from .keypoints import axis_of, branches, match, skeleton
+
+SIDES = {"L": "left", "R": "right"}
+
+
+class KeypointParams(Params):
+    spacing_mm: float = Field(5.0, gt=1, le=50, description="keypoint spacing along a branch")
+    branch_eps_mm: float = Field(
+        3.0, gt=0.5, le=20, description="DBSCAN radius splitting P_us into cartilage branches"
+    )
+    min_branch_points: int = Field(30, ge=5, le=100_000, description="smallest branch piece")
+    match_mm: float = Field(
+        8.0, gt=0, le=100, description="a piece joins the aligned template branch this near"
+    )
+    smoothing: float = Field(
+        100.0, ge=0, le=1e6, description="thin-plate spline smoothing (0 interpolates exactly)"
+    )
+    grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
+
+
+def _sides(poly: Any) -> tuple[np.ndarray, dict[str, str]]:
+    labels = np.asarray(poly.point_data["label"])
+    return labels, label_names(poly)
+
+
+def run_keypoint_graph(inputs: Mapping[str, Any], p: KeypointParams) -> dict[str, Any]:
+    """Pair skeleton keypoints branch by branch and warp the template through them."""
+    moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
+    moving = np.asarray(moving_poly.points, float)
+    fixed = np.asarray(fixed_poly.points, float)
+    check_cloud(moving, "moving", 20)
+    check_cloud(fixed, "fixed", 20)
+    for name, poly in (("moving", moving_poly), ("fixed", fixed_poly)):
+        if "label" not in poly.point_data or "label_names" not in poly.field_data:
+            raise DataError(f"{name}: the keypoint graph needs a labelled cloud")
+    initial = inputs.get("initial") or LinearTransform.identity()
+    aligned = initial.apply(moving)
+    m_labels, m_names = _sides(moving_poly)
+    f_labels, f_names = _sides(fixed_poly)
+    midline = aligned.mean(axis=0)
+    src, dst, used, missed = [], [], {}, []
+    for side, side_name in SIDES.items():
+        template = {
+            n: aligned[m_labels == v]
+            for v, n in m_names.items()
+            if n[:1] == side and n[1:].isdigit() and (m_labels == v).sum() >= 10
+        }
+        # the patient's side: its own labels (left/right) or branch labels of that side
+        values = [
+            v for v, n in f_names.items() if n == side_name or (n[:1] == side and n[1:].isdigit())
+        ]
+        side_points = fixed[np.isin(f_labels, values)]
+        pieces = branches(side_points, p.branch_eps_mm, p.min_branch_points)
+        paired = match(template, pieces, side_points, p.match_mm)
+        for name, pts in template.items():
+            if name not in paired:
+                missed.append(name)
+                continue
+            axis = axis_of(pts, midline)
+            a = skeleton(pts, axis, p.spacing_mm)
+            b = skeleton(side_points[paired[name]], axis, p.spacing_mm)
+            k = min(len(a), len(b))
+            both = ~np.isnan(a[:k]).any(axis=1) & ~np.isnan(b[:k]).any(axis=1)
+            if not both.any():
+                missed.append(name)
+                continue
+            src.append(a[:k][both])
+            dst.append(b[:k][both])
+            used[name] = int(both.sum())
+    if sum(used.values()) < 4:
+        raise DataError(
+            f"fixed: only {sum(used.values())} keypoint pairs (branches matched: "
+            f"{', '.join(used) or 'none'}); the alignment may have failed"
+        )
+    src_k, dst_k = np.concatenate(src), np.concatenate(dst)
+    spline = RBFInterpolator(
+        src_k, dst_k - src_k, kernel="thin_plate_spline", smoothing=p.smoothing, degree=1
+    )
+
+    def warp(q: np.ndarray) -> np.ndarray:
+        a = initial.apply(np.asarray(q, float))
+        return a + spline(a)
+
+    moved = warp(moving)
+    margin = 15.0
+    transform = DisplacementFieldTransform.from_function(
+        warp,
+        moving.min(0) - margin,
+        moving.max(0) + margin,
+        p.grid_mm,
+        native={"source_keypoints": src_k, "target_keypoints": dst_k},
+    )
+    out_poly = moving_poly.copy()
+    out_poly.points = moved
+    fit = np.linalg.norm(src_k + spline(src_k) - dst_k, axis=1)
+    return {
+        "transform": transform,
+        "moved": out_poly,
+        "diagnostics": {
+            "keypoints": len(src_k),
+            "branches": used,
+            "unsupported_branches": sorted(missed),
+            "keypoint_residual_mm": float(fit.mean()),
+        },
+    }
+
+
+@hookimpl
+def ribpath_methods() -> list[Method]:
+    return [
+        Method(
+            id="registration.keypoint-graph",
+            stage="registration",
+            params=KeypointParams,
+            run=run_keypoint_graph,
+            summary="skeleton keypoints per cartilage branch, thin-plate spline between them",
+        )
+    ]
