@@ -42,7 +42,8 @@ def main() -> None:
     ap.add_argument("--poses", type=int, default=50)
     ap.add_argument(
         "--methods",
-        default="registration.icp,registration.nicp,registration.cpd,registration.dense-graph",
+        default="registration.icp,registration.nicp,registration.cpd,registration.keypoint-graph,"
+        "registration.dense-graph",
     )
     ap.add_argument("--dense-seeds", type=int, default=5, help="dense-graph seeds for the SD")
     args = ap.parse_args()
@@ -54,6 +55,7 @@ def main() -> None:
             "ribpath_reg_nicp",
             "ribpath_reg_cpd",
             "ribpath_reg_dense_graph",
+            "ribpath_reg_keypoint_graph",
         }
     )
     align = reg.method("alignment.sternum-pca")

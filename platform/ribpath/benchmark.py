@@ -23,7 +23,7 @@ import numpy as np
 from ribpath.errors import PipelineError
 from ribpath.pipeline import PipelineConfig, Runner, StepRecord, jsonable, load_pipeline
 from ribpath.registry import Registry
-from ribpath.scene import Scene
+from ribpath.scene import Node, Scene
 
 TEMPLATE_SOURCE, PATIENT_SOURCE = "phantom.template", "phantom.patient"
 TEMPLATE_STAGES = ("ct_extraction", "path_planning")
@@ -37,6 +37,7 @@ TEMPLATE_KEEP = (
     "template_gt_waypoints",
 )
 PATIENT_KEEP = ("us_points", "gt_waypoints", "gt_cartilage_surface")
+ALIGNMENT_ONLY = "alignment-only"  # a baseline row: the coarse alignment, no registration
 
 
 @dataclass(frozen=True)
@@ -110,22 +111,35 @@ def prepare_template(c: Cohort, seed: int) -> dict[str, Any]:
         scene, _source(c, TEMPLATE_SOURCE, {**c.template_values, "seed": seed}), "template_"
     )
     steps = _run(c, scene, TEMPLATE_STAGES, {})
-    return {"nodes": [scene.get(n) for n in TEMPLATE_KEEP if n in scene], "steps": steps}
+    nodes = [scene.get(n) for n in TEMPLATE_KEEP if n in scene]
+    return {"name": f"template-{seed}", "nodes": nodes, "steps": steps}
 
 
 def prepare_patient(c: Cohort, seed: int, segmentation: str) -> dict[str, Any]:
     """Patient ``seed`` segmented by ``segmentation`` and compounded; the nodes a pair needs."""
     scene = _source(c, PATIENT_SOURCE, {**c.patient_values, "seed": seed})
     steps = _run(c, scene, PATIENT_STAGES, {"us_segmentation": segmentation})
-    return {"nodes": [scene.get(n) for n in PATIENT_KEEP if n in scene], "steps": steps}
+    nodes = [scene.get(n) for n in PATIENT_KEEP if n in scene]
+    return {"name": f"patient-{seed}-{segmentation}", "nodes": nodes, "steps": steps}
 
 
 def run_pair(
     c: Cohort, template: dict, patient: dict, method: str, names: tuple[int, int, str]
 ) -> dict[str, Any]:
-    """One template/patient pair registered by ``method``, scored against the truth."""
+    """One template/patient pair registered by ``method`` (``ALIGNMENT_ONLY``: the coarse
+    alignment stands in for the registration), scored against the truth."""
     scene = Scene([*template["nodes"], *patient["nodes"]])
-    steps = {s["stage"]: s for s in _run(c, scene, PAIR_STAGES, {"registration": method})}
+    if method == ALIGNMENT_ONLY:
+        steps = {s["stage"]: s for s in _run(c, scene, ("alignment",), {})}
+        aligned = scene.get("alignment")
+        moved = scene.get("cartilage_points").data.copy()
+        moved.points = aligned.data.apply(np.asarray(moved.points))
+        scene.add(Node("transform", "transform", aligned.data, "none", dict(aligned.meta)))
+        scene.add(Node("registered_points", "points", moved, "patient"))
+        steps |= {s["stage"]: s for s in _run(c, scene, PAIR_STAGES[2:], {})}
+        steps["registration"] = {**steps["alignment"], "stage": "registration"}
+    else:
+        steps = {s["stage"]: s for s in _run(c, scene, PAIR_STAGES, {"registration": method})}
     table = scene.get("evaluation").data
     t_seed, p_seed, segmentation = names
     err = table.get("path_error_mm") or {}
@@ -333,18 +347,27 @@ def check_cohort(registry: Registry, c: Cohort) -> None:
     """Refuse before any work: every method named must be installed for its stage."""
     for mid, stage in (
         [(TEMPLATE_SOURCE, "source"), (PATIENT_SOURCE, "source")]
-        + [(m, "registration") for m in c.methods]
+        + [(m, "registration") for m in c.methods if m != ALIGNMENT_ONLY]
         + [(s, "us_segmentation") for s in c.segmentations]
     ):
         registry.method(mid, stage=stage)
     _steps(c, TEMPLATE_STAGES + PATIENT_STAGES + PAIR_STAGES, {})
 
 
+def save_prepared(raw: dict[str, Any], out: FsPath) -> None:
+    """Each prepared template and patient as a scene under ``out/prepared`` (P_ct, P_us,
+    their ground truth), for a look in 3D Slicer or a rerun of single pairs."""
+    for prep in raw["prepared"]:
+        scene = Scene(list(prep["nodes"]))
+        scene.meta["steps"] = prep["steps"]
+        scene.save(out / "prepared" / prep["name"])
+
+
 def write_outputs(summary: dict[str, Any], out: FsPath) -> dict[str, FsPath]:
-    """benchmark.json, pairs.csv, the box plot and report.html under ``out``."""
+    """benchmark.json, pairs.csv, boxplot.png (Fig. 7) and report.html under ``out``."""
     import json
 
-    from ribpath.render.benchmark import sections
+    from ribpath.render.benchmark import box_plot, sections
     from ribpath.render.report import write_atomic, write_sections
 
     out.mkdir(parents=True, exist_ok=True)
@@ -352,5 +375,9 @@ def write_outputs(summary: dict[str, Any], out: FsPath) -> dict[str, FsPath]:
         "json": write_atomic(out / "benchmark.json", json.dumps(summary, indent=1) + "\n"),
         "csv": write_atomic(out / "pairs.csv", pairs_csv(summary)),
     }
+    paths["box_plot"] = out / "boxplot.png"
+    tmp = out / ".boxplot.png.part"
+    tmp.write_bytes(box_plot(summary))
+    tmp.replace(paths["box_plot"])
     paths["report"] = write_sections(sections(summary), out / "report.html", "ribpath benchmark")
     return paths

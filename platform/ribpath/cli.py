@@ -174,15 +174,17 @@ def cmd_validate(args: argparse.Namespace, registry: Registry) -> int:
 def cmd_demo(args: argparse.Namespace, registry: Registry) -> int:
     from ribpath.demo import run_demo
 
-    return run_demo(registry, FsPath(args.output), console)
+    return run_demo(registry, FsPath(args.output), console, args.frames)
 
 
 def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
     from ribpath.benchmark import (
+        ALIGNMENT_ONLY,
         Cohort,
         check_cohort,
         run_dask,
         run_local,
+        save_prepared,
         summarise,
         tasks,
         write_outputs,
@@ -192,7 +194,8 @@ def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
     methods = (
         args.methods.split(",")
         if args.methods
-        else [m.id for m in registry.methods.values() if m.stage == "registration"]
+        else [ALIGNMENT_ONLY]
+        + [m.id for m in registry.methods.values() if m.stage == "registration"]
     )
     if not methods:
         raise RibpathError("benchmark: no registration method is installed")
@@ -227,6 +230,7 @@ def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
     summary = summarise(cohort, raw)
     out = FsPath(args.output)
     paths = write_outputs(summary, out)
+    save_prepared(raw, out)
     _write_json(args.json, summary)
     for k in summary["ranking"]:
         m = summary["methods"][k]
@@ -296,12 +300,17 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
 
     p = commands.add("demo", "run the whole chain on embedded default data", cmd_demo)
     p.add_argument("-o", "--output", default="demo-out")
+    p.add_argument("--frames", type=int, help="sweep frames (default the phantom's 2400)")
 
     p = commands.add("benchmark", "score registration methods over a phantom cohort", cmd_benchmark)
     p.add_argument("--templates", type=int, default=5, help="templates (CTs) in the cohort")
     p.add_argument("--patients", type=int, default=2, help="patients (sweeps) in the cohort")
     p.add_argument("--seed", type=int, default=0, help="cohort seed S (seeds 100S+k, 100S+50+k)")
-    p.add_argument("--methods", help="registration method ids, comma-separated (default: all)")
+    p.add_argument(
+        "--methods",
+        help="registration method ids, comma-separated, and 'alignment-only' for the coarse "
+        "alignment alone (default: all of them)",
+    )
     p.add_argument(
         "--segmentation", help="us_segmentation ids, comma-separated (default usseg.cusnet)"
     )

@@ -21,12 +21,12 @@ from ribpath.scene import Scene
 from ribpath.stages import STAGES
 
 TEMPLATE_SOURCE, PATIENT_SOURCE = "phantom.template", "phantom.patient"
-# the demo's data: template seed 1; patient seed 2 with a short sweep so the demo stays quick
-DEMO_VALUES = {TEMPLATE_SOURCE: {"seed": 1}, PATIENT_SOURCE: {"seed": 2, "frames": 600}}
+# the demo's data: template seed 1, patient seed 2 (its sweep: ``frames``, the phantom's 2400)
+DEMO_VALUES = {TEMPLATE_SOURCE: {"seed": 1}, PATIENT_SOURCE: {"seed": 2}}
 
 
-def _source(registry: Registry, method_id: str, out: FsPath) -> Scene:
-    scene = run_source(registry, method_id, DEMO_VALUES[method_id])
+def _source(registry: Registry, method_id: str, out: FsPath, extra: dict) -> Scene:
+    scene = run_source(registry, method_id, {**DEMO_VALUES[method_id], **extra})
     scene.save(out)
     return scene
 
@@ -50,7 +50,7 @@ def _runnable(
     return runnable, absent, waiting
 
 
-def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
+def run_demo(registry: Registry, out: FsPath, console: Console, frames: int | None = None) -> int:
     """Run every stage whose method is installed, in chain order, and report."""
     config = load_pipeline()
     if TEMPLATE_SOURCE not in registry.methods:
@@ -62,9 +62,14 @@ def run_demo(registry: Registry, out: FsPath, console: Console) -> int:
         )
         return 0
     with console.status("making phantom template and patient"):
-        template = _source(registry, TEMPLATE_SOURCE, out / "template")
+        template = _source(registry, TEMPLATE_SOURCE, out / "template", {})
         patient = (
-            _source(registry, PATIENT_SOURCE, out / "patient")
+            _source(
+                registry,
+                PATIENT_SOURCE,
+                out / "patient",
+                {} if frames is None else {"frames": frames},
+            )
             if (PATIENT_SOURCE in registry.methods)
             else Scene()
         )

@@ -2,12 +2,13 @@
 
 Both clouds get a PCA frame (cartilages 2-5 and the sternum beside them: widest left-right,
 then cranio-caudal, thinnest antero-posterior). The four proper rotations that map one frame
-onto the other (the signs of the axes are ambiguous) are each refined by a short rigid ICP and
-scored by the fraction of moved points with a partner within ``gate_mm``, less a penalty when
-labels both clouds carry (sternum, L2..R5, left, right) land away from their namesakes; with
-three or more shared labels a fit of their centroids is a fifth hypothesis. The best hypothesis
-wins; every registration method starts from it, so the patient may lie at any pose under the
-robot.
+onto the other (the signs of the axes are ambiguous) are each refined by a short rigid ICP of
+the patient cloud onto the template (what a sweep saw is a part of the template, so every
+observed point has a partner, not the reverse) and scored by the fraction of moved points with
+a partner within ``gate_mm``, less a penalty when labels both clouds carry (sternum, L2..R5,
+left, right) land away from their namesakes; with three or more shared labels a fit of their
+centroids is a fifth hypothesis. The best hypothesis wins; every registration method starts
+from it, so the patient may lie at any pose under the robot.
 """
 
 from __future__ import annotations
@@ -28,6 +29,11 @@ reg = o3d.pipelines.registration
 
 class AlignParams(Params):
     gate_mm: float = Field(8.0, gt=0, le=100, description="a moved point is matched within this")
+    branches: tuple[int, ...] = Field(
+        (2, 3, 4, 5),
+        description="cartilage numbers of a labelled template the alignment uses (the others, "
+        "e.g. 1 and 6, a sweep sees only in part)",
+    )
     icp_iterations: int = Field(40, ge=0, le=500, description="ICP refinement per hypothesis")
     max_points: int = Field(4000, ge=100, le=100_000, description="points per cloud used")
 
@@ -35,13 +41,14 @@ class AlignParams(Params):
 SIDE_OF = {"L": "left", "R": "right"}
 
 
-def _comparable(poly: Any) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def _comparable(poly: Any, branches: tuple[int, ...]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The points both kinds of cloud show, and the centroid of each named part.
 
     A CT cloud holds the whole sternum, a sweep only the stretch beside the cartilages it
     crossed; so the sternum is cut to the cartilages' cranio-caudal extent (their second
     principal axis) before it weighs on the PCA frame. Branch labels (L2..R5) also count
-    towards their side (``left``/``right``), which is all a compounded cloud can name.
+    towards their side (``left``/``right``), which is all a compounded cloud can name; branches
+    numbered outside ``branches`` are left out.
     """
     pts = np.asarray(poly.points, float)
     if "label" not in poly.point_data or "label_names" not in poly.field_data:
@@ -49,12 +56,13 @@ def _comparable(poly: Any) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     labels = np.asarray(poly.point_data["label"])
     names = label_names(poly)
     sternum = np.isin(labels, [v for v, n in names.items() if n == "sternum"])
-    keep = np.ones(len(pts), bool)
+    other = [v for v, n in names.items() if n[1:].isdigit() and int(n[1:]) not in branches]
+    keep = ~np.isin(labels, other)
     if sternum.any() and (~sternum).sum() >= 10:
         _, axes, _ = pca_frame(pts[~sternum])
         along = pts @ axes[1]
         lo, hi = along[~sternum].min(), along[~sternum].max()
-        keep = ~sternum | ((along >= lo) & (along <= hi))
+        keep &= ~sternum | ((along >= lo) & (along <= hi))
     groups: dict[str, np.ndarray] = {}
     for value, name in names.items():
         groups.setdefault(name, np.zeros(len(pts), bool))[labels == value] = True
@@ -79,8 +87,8 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
     check_cloud(np.asarray(moving_poly.points, float), "moving", 10)
     check_cloud(np.asarray(fixed_poly.points, float), "fixed", 10)
-    moving, ga = _comparable(moving_poly)
-    fixed, gb = _comparable(fixed_poly)
+    moving, ga = _comparable(moving_poly, p.branches)
+    fixed, gb = _comparable(fixed_poly, p.branches)
     a, b = _thin(moving, p.max_points), _thin(fixed, p.max_points)
     ca, axes_a, _ = pca_frame(a)
     cb, axes_b, _ = pca_frame(b)
@@ -99,16 +107,16 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(b))
     best, scores = None, []
     for start in starts:
-        if p.icp_iterations:
+        if p.icp_iterations:  # every observed point looks for its template partner
             fit = reg.registration_icp(
-                source,
                 target,
+                source,
                 3 * p.gate_mm,
-                start,
+                np.linalg.inv(start),
                 reg.TransformationEstimationPointToPoint(),
                 reg.ICPConvergenceCriteria(max_iteration=p.icp_iterations),
             )
-            m = np.asarray(fit.transformation)
+            m = np.linalg.inv(np.asarray(fit.transformation))
         else:
             m = start
         moved = a @ m[:3, :3].T + m[:3, 3]

@@ -8,11 +8,13 @@ import sys
 
 def test_demo_runs_and_writes_a_report(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "ribpath.cli", "demo", "-o", str(tmp_path / "d")],
+        [sys.executable, "-m", "ribpath.cli", "demo", "-o", str(tmp_path / "d"), "--frames", "600"],
         capture_output=True,
         text=True,
         timeout=600,
     )
     assert out.returncode == 0, out.stderr
-    assert "demo:" in out.stderr
-    assert "registration.icp" in (tmp_path / "d" / "report.html").read_text()
+    assert "demo: mean path error" in out.stderr
+    report = (tmp_path / "d" / "report.html").read_text()
+    assert "registration.icp" in report  # the installed methods
+    assert "Evaluation against ground truth" in report

@@ -10,7 +10,7 @@ import pytest
 from ribpath.errors import RibpathError
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
-from ribpath.scene import LinearTransform, labelled_points, label_names
+from ribpath.scene import LinearTransform, label_names, labelled_points
 
 SEED = 7
 
