@@ -33,8 +33,10 @@ class ProbeParams(Params):
         0.5, ge=0, le=1, description="largest share of the aperture that may meet bone"
     )
 
-    def probe(self) -> Probe:
-        return Probe(self.aperture_mm, self.elevation_mm, self.depth_mm, 32, self.max_shadow)
+    def probe(self, margin_mm: float = 0.0) -> Probe:
+        return Probe(
+            self.aperture_mm, self.elevation_mm, self.depth_mm, 32, self.max_shadow, margin_mm
+        )
 
 
 class PlanParams(Params):
@@ -71,6 +73,13 @@ class TransferParams(ProbeParams):
     )
     min_support: float = Field(
         0.2, ge=0, le=1, description="share of each bounding cartilage's moved points observed"
+    )
+    margin_mm: float = Field(
+        1.5,
+        ge=0,
+        le=20,
+        description="the window check widens the beam by this on each side: P_us holds only "
+        "the front of each cartilage, not the edges a beam can graze",
     )
 
     @model_validator(mode="after")
@@ -138,7 +147,15 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
         p.min_support,
     )
     path = transfer(
-        inputs["waypoints"], template, moved, labels, names, patient, cartilage, local, p.probe()
+        inputs["waypoints"],
+        template,
+        moved,
+        labels,
+        names,
+        patient,
+        cartilage,
+        local,
+        p.probe(p.margin_mm),
     )
     flags: dict[str, int] = {}
     for w in path.waypoints:

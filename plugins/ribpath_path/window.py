@@ -27,6 +27,7 @@ class Probe:
     depth_mm: float = 30.0
     elements: int = 32
     max_shadow: float = 0.5
+    margin_mm: float = 0.0  # bone counts this much beyond the slab (a cloud's unseen edges)
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,7 @@ def check(
     if not under.any():
         return Window(float("inf"), 0.0, True, True)
     u, v = u[under], v[under]
-    slab = probe.elevation_mm / 2
+    slab = probe.elevation_mm / 2 + probe.margin_mm
     central = np.abs(u) <= half / 2
     clearance = float(np.abs(v[central]).min() - slab) if central.any() else float("inf")
     pitch = probe.aperture_mm / probe.elements

@@ -132,8 +132,10 @@ def test_validate_a_good_scene(tmp_path):
 
 
 def test_commands_without_their_plugin_say_so():
-    out = ribpath("benchmark", "--templates", "1")
-    assert out.returncode == 1 and "no plugin provides" in out.stderr
+    out = ribpath("--plugins=-ribpath_phantom", "benchmark", "--templates", "1")
+    assert out.returncode == 1 and "no method 'phantom.template' is installed" in out.stderr
+    out = ribpath("benchmark", "--methods", "registration.nope")
+    assert out.returncode == 1 and "registration.nope" in out.stderr
 
 
 def test_run_on_template_and_patient_scenes_with_a_swapped_method(tmp_path):

@@ -88,6 +88,7 @@ def _transfer(registry, template, patient, transform, fixed=None):
             "transform": transform,
             "fixed": patient.get("gt_cartilage_surface").data if fixed is None else fixed,
         },
+        margin_mm=0.0,  # the whole true surface: no unseen cartilage edges to allow for
     )
 
 
