@@ -7,43 +7,18 @@ import numpy as np
 import pytest
 
 from ribpath import DataError
-from ribpath.pipeline import run_source
-from ribpath.registry import Registry
 from ribpath.scene import label_names, labelled_points
 from ribpath_reg_dense_graph import DenseGraphParams, run_dense_graph
 from ribpath_reg_dense_graph.graph import template_graph
+from tests.reg.conftest import phantom_pair, waypoint_error
 
 
 @pytest.fixture(scope="module")
 def pair():
-    reg = Registry(only=["ribpath_phantom", "ribpath_align"])
-    template = run_source(reg, "phantom.template", {"seed": 700, "spacing_mm": 4.0})
-    patient = run_source(reg, "phantom.patient", {"seed": 701, "frames": 0})
-    surface = patient.get("gt_cartilage_surface").data
-    rng = np.random.default_rng(0)
-    keep = (np.asarray(surface.point_data["fraction"]) < 0.85) & (
-        rng.random(surface.n_points) < 0.5
-    )
-    pts = np.asarray(surface.points)[keep] + rng.normal(0, 0.5, (keep.sum(), 3))
-    fixed = labelled_points(
-        pts, np.asarray(surface.point_data["label"])[keep], label_names(surface)
-    )
-    moving = template.get("gt_cartilage_surface").data
-    align = reg.method("alignment.sternum-pca")
-    initial, _ = reg.run_method(
-        align, {"moving": moving, "fixed": fixed}, reg.make_params(align, {}, "t"), "t"
-    )
-    return {
-        "moving": moving,
-        "fixed": fixed,
-        "initial": initial["transform"],
-        "wp_t": template.get("gt_waypoints").data.positions,
-        "wp_p": patient.get("gt_waypoints").data.positions,
-    }
+    return phantom_pair(sides_only=False)
 
 
-def _error(transform, pair) -> float:
-    return float(np.linalg.norm(transform.apply(pair["wp_t"]) - pair["wp_p"], axis=1).mean())
+_error = waypoint_error
 
 
 def test_template_graph_covers_every_branch_evenly(pair) -> None:
