@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ribpath.errors import PipelineError
+from ribpath.errors import PipelineError, RibpathError
 from ribpath.pipeline import PipelineConfig, Runner, StepRecord, jsonable, load_pipeline
 from ribpath.registry import Registry
 from ribpath.scene import Node, Scene
@@ -127,7 +127,17 @@ def run_pair(
     c: Cohort, template: dict, patient: dict, method: str, names: tuple[int, int, str]
 ) -> dict[str, Any]:
     """One template/patient pair registered by ``method`` (``ALIGNMENT_ONLY``: the coarse
-    alignment stands in for the registration), scored against the truth."""
+    alignment stands in for the registration), scored against the truth. A method that fails
+    on the pair gives a row with its error, not a lost cohort."""
+    t_seed, p_seed, segmentation = names
+    row = {"template": t_seed, "patient": p_seed, "segmentation": segmentation, "method": method}
+    try:
+        return {**row, **_score_pair(c, template, patient, method)}
+    except RibpathError as exc:
+        return {**row, "error": str(exc), "per_waypoint_mm": []}
+
+
+def _score_pair(c: Cohort, template: dict, patient: dict, method: str) -> dict[str, Any]:
     scene = Scene([*template["nodes"], *patient["nodes"]])
     if method == ALIGNMENT_ONLY:
         steps = {s["stage"]: s for s in _run(c, scene, ("alignment",), {})}
@@ -141,13 +151,8 @@ def run_pair(
     else:
         steps = {s["stage"]: s for s in _run(c, scene, PAIR_STAGES, {"registration": method})}
     table = scene.get("evaluation").data
-    t_seed, p_seed, segmentation = names
     err = table.get("path_error_mm") or {}
     return {
-        "template": t_seed,
-        "patient": p_seed,
-        "segmentation": segmentation,
-        "method": method,
         "mean_mm": err.get("mean"),
         "sd_mm": err.get("sd"),
         "max_mm": err.get("max"),
@@ -178,12 +183,11 @@ def _execute(c: Cohort, submit: Submit, gather: Callable[[list], list]) -> dict[
     patients = {
         (p, s): submit(prepare_patient, c, p, s) for p in c.patients for s in c.segmentations
     }
-    keys, futures = [], []
+    futures = []
     for s in c.segmentations:
         for t in c.templates:
             for p in c.patients:
                 for m in c.methods:
-                    keys.append((t, p, s, m))
                     futures.append(
                         submit(run_pair, c, templates[t], patients[(p, s)], m, (t, p, s))
                     )
@@ -267,8 +271,12 @@ def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
     methods: dict[str, Any] = {}
     for s in c.segmentations:
         for m in c.methods:
-            rows = [r for r in pairs if r["method"] == m and r["segmentation"] == s]
+            every = [r for r in pairs if r["method"] == m and r["segmentation"] == s]
+            rows = [r for r in every if "error" not in r]
             key = m if len(c.segmentations) == 1 else f"{m} ({s})"
+            if not rows:
+                methods[key] = {"method": m, "segmentation": s, "failed": every, "pairs": []}
+                continue
             errs = np.concatenate([r["per_waypoint_mm"] for r in rows])
             windows = [r["in_window_rate"] for r in rows if r["in_window_rate"] is not None]
             methods[key] = {
@@ -284,8 +292,11 @@ def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
                 "seconds_mean": float(np.mean([r["seconds"] for r in rows])),
                 "table": _matrix(rows),
                 "pairs": rows,
+                "failed": [r for r in every if "error" in r],
             }
-    ranking = sorted(methods, key=lambda k: methods[k]["mean_mm"])
+    ranking = sorted(
+        (k for k in methods if methods[k]["pairs"]), key=lambda k: methods[k]["mean_mm"]
+    )
     stage_metrics: dict[str, dict[str, list]] = {}
     seconds: dict[str, list] = {}
     for prep in raw["prepared"]:

@@ -239,6 +239,12 @@ def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
             f"{k}: {m['mean_mm']:.2f} ± {m['sd_mm']:.2f} mm (max {m['max_mm']:.2f}){window}, "
             f"{m['seconds_mean']:.2f} s"
         )
+    for k, m in summary["methods"].items():
+        if m["failed"]:
+            console.print(
+                f"{k}: failed on {len(m['failed'])} pairs, e.g. {m['failed'][0]['error']}",
+                markup=False,
+            )
     console.print(f"report: {paths['report']}")
     return 0
 

@@ -15,18 +15,37 @@ from ribpath.render.views import fig_png
 
 
 def box_plot(summary: dict[str, Any]) -> bytes:
-    """Per-waypoint errors of every method over all pairs (the paper's Fig. 7)."""
-    names = summary["ranking"]
-    data = [
-        np.concatenate([p["per_waypoint_mm"] for p in summary["methods"][k]["pairs"]])
-        for k in names
-    ]
-    fig, ax = plt.subplots(figsize=(max(5, 1.4 * len(names)), 3.6), dpi=100)
-    ax.boxplot(data, showfliers=True)
-    ax.set_xticks(range(1, len(names) + 1), [k.replace("registration.", "") for k in names])
+    """Per-waypoint errors of every method over all pairs (the paper's Fig. 7): one group per
+    method, best first, one box per segmentation."""
+    entries = [summary["methods"][k] for k in summary["ranking"]]
+    order = list(dict.fromkeys(e["method"] for e in entries))
+    segs = summary["segmentations"]
+    width = 0.8 / len(segs)
+    colours = ["#4c72b0", "#dd8452", "#55a868", "#c44e52"]
+    fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(order)), 3.8), dpi=100)
+    for j, seg in enumerate(segs):
+        data, where = [], []
+        for i, method in enumerate(order):
+            for e in entries:
+                if e["method"] == method and e["segmentation"] == seg:
+                    data.append(np.concatenate([p["per_waypoint_mm"] for p in e["pairs"]]))
+                    where.append(i + (j - (len(segs) - 1) / 2) * width)
+        parts = ax.boxplot(
+            data,
+            positions=where,
+            widths=0.9 * width,
+            patch_artist=True,
+            flierprops={"markersize": 3},
+        )
+        for box in parts["boxes"]:
+            box.set_facecolor(colours[j % len(colours)])
+        ax.plot([], [], "s", color=colours[j % len(colours)], label=seg)
+    ax.set_xticks(range(len(order)), [m.replace("registration.", "") for m in order])
     ax.set_ylabel("waypoint error (mm)")
     n = len(summary["templates"]) * len(summary["patients"])
     ax.set_title(f"{n} pairs x 18 waypoints, best first", fontsize=9)
+    if len(segs) > 1:
+        ax.legend(fontsize=8, title="segmentation", title_fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     return fig_png(fig)
@@ -67,6 +86,13 @@ def sections(summary: dict[str, Any]) -> list[ReportSection]:
                 [{"template": t, **cells} for t, cells in table.items()],
             )
         )
+    failed = [
+        {k: r[k] for k in ("method", "segmentation", "template", "patient", "error")}
+        for m in summary["methods"].values()
+        for r in m["failed"]
+    ]
+    if failed:
+        out.append(ReportSection("Failed pairs", "each with the failing plugin's message", failed))
     stages = [
         {"stage": st, **{k: round(v, 4) for k, v in ms.items()}}
         for st, ms in summary["stages"].items()
