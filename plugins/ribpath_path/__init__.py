@@ -162,7 +162,7 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
         for f in w.attrs["flags"]:
             flags[f] = flags.get(f, 0) + 1
     unsafe = [w.id for w in path.waypoints if w.safe is False]
-    fits = [w.attrs["fit_rms_mm"] for w in path.waypoints if np.isfinite(w.attrs["fit_rms_mm"])]
+    fits = [w.attrs["fit_rms_mm"] for w in path.waypoints if w.attrs["fit_rms_mm"] is not None]
     return {
         "waypoints": path,
         "metrics": {

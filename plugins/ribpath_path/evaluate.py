@@ -46,7 +46,8 @@ def score_path(path: Path, truth: Path, surface: np.ndarray | None, probe: Probe
         }
         if tree is not None and w.direction is not None and "aperture" in w.attrs:
             win = check(tree, w.position, w.direction, np.asarray(w.attrs["aperture"]), probe)
-            row.update(in_window=win.in_window, shadow=win.shadow, clearance_mm=win.clearance_mm)
+            clear = win.clearance_mm if np.isfinite(win.clearance_mm) else None
+            row.update(in_window=win.in_window, shadow=win.shadow, clearance_mm=clear)
         rows.append(row)
     errors = np.array([r["error_mm"] for r in rows])
     out: dict[str, Any] = {

@@ -92,7 +92,8 @@ def transfer(
         aperture = r @ np.asarray(w.attrs["aperture"]) if "aperture" in w.attrs else None
         if np.isfinite(fit) and fit > local.max_fit_mm:
             flags.append("non_rigid")
-        attrs.update(points=len(idx), radius_mm=radius, fit_rms_mm=round(float(fit), 4))
+        fit_rms = round(float(fit), 4) if np.isfinite(fit) else None  # None: nothing to fit
+        attrs.update(points=len(idx), radius_mm=radius, fit_rms_mm=fit_rms)
         safe = None
         if patient_tree is not None:
             support = []
@@ -111,8 +112,10 @@ def transfer(
                 flags.append("unsupported")
             if beam is not None and aperture is not None:
                 win = check(patient_tree, position, beam, aperture, probe)
-                attrs.update(
-                    clearance_mm=round(win.clearance_mm, 3),
+                attrs.update(  # clearance None: no bone under the aperture at all
+                    clearance_mm=round(win.clearance_mm, 3)
+                    if np.isfinite(win.clearance_mm)
+                    else None,
                     shadow=round(win.shadow, 4),
                     centre_clear=win.centre_clear,
                 )
