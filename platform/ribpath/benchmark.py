@@ -21,7 +21,16 @@ from typing import Any
 import numpy as np
 
 from ribpath.errors import PipelineError, RibpathError
-from ribpath.pipeline import PipelineConfig, Runner, StepRecord, jsonable, load_pipeline
+from ribpath.inputs import import_scene
+from ribpath.pipeline import (
+    PipelineConfig,
+    Runner,
+    StepRecord,
+    apply_overrides,
+    jsonable,
+    load_pipeline,
+    run_source,
+)
 from ribpath.registry import Registry
 from ribpath.scene import Node, Scene
 
@@ -77,14 +86,9 @@ def _registry(c: Cohort) -> Registry:
 
 
 def _steps(c: Cohort, stages: Iterable[str], swaps: dict[str, str]) -> PipelineConfig:
-    config = load_pipeline(c.pipeline)
-    steps = []
-    for s in config.steps:
-        if s.stage in stages:
-            s = s.model_copy(deep=True)
-            if s.stage in swaps and s.method != swaps[s.stage]:
-                s.method, s.params = swaps[s.stage], {}
-            steps.append(s)
+    """The pipeline's steps of ``stages``, with ``{stage: method id}`` swapped in."""
+    config = apply_overrides(load_pipeline(c.pipeline), (), swaps)
+    steps = [s for s in config.steps if s.stage in stages]
     missing = set(stages) - {s.stage for s in steps}
     if missing:
         raise PipelineError(f"the pipeline has no step for {', '.join(sorted(missing))}")
@@ -97,15 +101,11 @@ def _run(c: Cohort, scene: Scene, stages: Iterable[str], swaps: dict[str, str]) 
 
 
 def _source(c: Cohort, method_id: str, values: dict[str, Any]) -> Scene:
-    from ribpath.pipeline import run_source
-
     return run_source(_registry(c), method_id, values)
 
 
 def prepare_template(c: Cohort, seed: int) -> dict[str, Any]:
     """Template ``seed``: CT extraction and planning; the nodes a pair needs."""
-    from ribpath.inputs import import_scene
-
     scene = Scene()
     import_scene(
         scene, _source(c, TEMPLATE_SOURCE, {**c.template_values, "seed": seed}), "template_"

@@ -10,26 +10,14 @@ cartilages must be observed near it (support), and the probe must look through t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ribpath.geometry import kabsch
 from ribpath.scene import Path, Waypoint
 
-from .window import Probe, check
-
-
-@dataclass(frozen=True)
-class Local:
-    radius_mm: float = 20.0
-    max_radius_mm: float = 40.0
-    min_points: int = 30
-    bounding_only: bool = True
-    max_fit_mm: float = 2.0
-    support_mm: float = 3.0
-    min_support: float = 0.2
+from .params import TransferParams
+from .window import check
 
 
 def _members(w: Waypoint, n: int, labels: np.ndarray | None, names: dict[int, str]) -> list:
@@ -42,6 +30,13 @@ def _members(w: Waypoint, n: int, labels: np.ndarray | None, names: dict[int, st
     return [labels == value_of[name] for name in wanted]
 
 
+def _observed(points: np.ndarray, tree: cKDTree | None, within_mm: float) -> float:
+    """Share of ``points`` with a patient cartilage point within ``within_mm`` (0 for none)."""
+    if tree is None or len(points) == 0:
+        return 0.0
+    return float(np.mean(np.isfinite(tree.query(points, distance_upper_bound=within_mm)[0])))
+
+
 def transfer(
     path: Path,
     template: np.ndarray,
@@ -50,14 +45,14 @@ def transfer(
     names: dict[int, str],
     patient: np.ndarray | None,
     cartilage: np.ndarray | None,
-    local: Local,
-    probe: Probe,
+    local: TransferParams,
 ) -> Path:
     """Carry every waypoint of ``path``; ``moved[i]`` is where ``template[i]`` registered to.
 
     ``patient`` is the patient's bone cloud (the window check); ``cartilage`` its cartilage
     part (the support check: a sternum plane beside a missing cartilage is no evidence of it).
     """
+    probe = local.probe(local.margin_mm)
     tree = cKDTree(template)
     patient_tree = cKDTree(patient) if patient is not None and len(patient) else None
     support_tree = cKDTree(cartilage) if cartilage is not None and len(cartilage) else None
@@ -96,19 +91,11 @@ def transfer(
         attrs.update(points=len(idx), radius_mm=radius, fit_rms_mm=fit_rms)
         safe = None
         if patient_tree is not None:
-            support = []
-            for g in groups:
-                sel = idx[g[idx]]
-                if len(sel) == 0:
-                    support.append(0.0)
-                    continue
-                if support_tree is None:
-                    support.append(0.0)
-                    continue
-                d = support_tree.query(moved[sel], distance_upper_bound=local.support_mm)[0]
-                support.append(float(np.mean(np.isfinite(d))))
-            attrs["support"] = round(min(support), 4)
-            if min(support) < local.min_support:
+            support = min(
+                _observed(moved[idx[g[idx]]], support_tree, local.support_mm) for g in groups
+            )
+            attrs["support"] = round(support, 4)
+            if support < local.min_support:
                 flags.append("unsupported")
             if beam is not None and aperture is not None:
                 win = check(patient_tree, position, beam, aperture, probe)

@@ -1,0 +1,79 @@
+"""Parameters of the path methods: the probe model they share, planning, transfer."""
+
+from __future__ import annotations
+
+from pydantic import Field, field_validator, model_validator
+
+from ribpath import Params
+
+from .window import Probe
+
+
+class ProbeParams(Params):
+    aperture_mm: float = Field(38.4, gt=0, le=100, description="probe aperture along the space")
+    elevation_mm: float = Field(4.0, gt=0, le=30, description="beam thickness across the space")
+    depth_mm: float = Field(
+        30.0, gt=0, le=150, description="bone this far along the beam from the waypoint counts"
+    )
+    max_shadow: float = Field(
+        0.5, ge=0, le=1, description="largest share of the aperture that may meet bone"
+    )
+
+    def probe(self, margin_mm: float = 0.0) -> Probe:
+        return Probe(
+            self.aperture_mm, self.elevation_mm, self.depth_mm, 32, self.max_shadow, margin_mm
+        )
+
+
+class PlanParams(Params):
+    spaces: dict[str, int] = Field(
+        {"2-3": 2, "3-4": 3, "4-5": 4},
+        description="waypoints per intercostal space 'upper-lower' (cartilage numbers)",
+    )
+    posterior: tuple[float, float, float] = Field(
+        (0.0, 1.0, 0.0), description="into the body in the template frame (LPS: +y)"
+    )
+
+    @field_validator("spaces")
+    @classmethod
+    def _spaces(cls, v: dict[str, int]) -> dict[str, int]:
+        for key, n in v.items():
+            a, sep, b = key.partition("-")
+            if not (sep and a.isdigit() and b.isdigit()) or not 1 <= n <= 10:
+                raise ValueError(f"space {key!r}: need 'upper-lower' numbers and 1-10 waypoints")
+        return v
+
+
+class TransferParams(ProbeParams):
+    radius_mm: float = Field(20.0, gt=0, le=100, description="sphere of the local rigid fit")
+    max_radius_mm: float = Field(40.0, gt=0, le=200, description="grow the sphere up to this")
+    min_points: int = Field(30, ge=3, le=100_000, description="template points a fit needs")
+    bounding_only: bool = Field(
+        True, description="fit only the space's two bounding cartilages (labelled clouds)"
+    )
+    max_fit_mm: float = Field(
+        2.0, gt=0, le=50, description="flag 'non_rigid' when the fit's RMS residual is above"
+    )
+    support_mm: float = Field(
+        3.0, gt=0, le=50, description="a moved point is observed when P_us is this near"
+    )
+    min_support: float = Field(
+        0.2, ge=0, le=1, description="share of each bounding cartilage's moved points observed"
+    )
+    margin_mm: float = Field(
+        1.5,
+        ge=0,
+        le=20,
+        description="the window check widens the beam by this on each side: P_us holds only "
+        "the front of each cartilage, not the edges a beam can graze",
+    )
+
+    @model_validator(mode="after")
+    def _radii(self) -> TransferParams:
+        if self.max_radius_mm < self.radius_mm:
+            raise ValueError("max_radius_mm must be at least radius_mm")
+        return self
+
+
+class EvaluationParams(ProbeParams):
+    pass
