@@ -236,8 +236,8 @@ def _cartilages(smooth, sternum, cage, small_bone, p, h, rim):
 
 
 def _split_at_ribs(comp: np.ndarray, cage_zone: np.ndarray, h: float) -> np.ndarray:
-    """Split components that join several ribs (cartilages fused by partial volume at coarse
-    spacing): each voxel goes to the rib contact nearest along the component."""
+    """Split components that join several ribs: cartilages fused by partial volume, or the
+    lower cartilages (5-7), which touch where they crowd into the sternum's lower end."""
     out = comp.copy()
     next_id = int(comp.max()) + 1
     for c, box in enumerate(ndimage.find_objects(comp), start=1):
@@ -261,23 +261,32 @@ def _split_at_ribs(comp: np.ndarray, cage_zone: np.ndarray, h: float) -> np.ndar
                 seeds.append([int(i)])
         if len(seeds) < 2:
             continue
-        basins = np.zeros(mine.shape, np.int16)
+        markers = np.zeros(mine.shape, np.uint16)
         for k, group in enumerate(seeds, start=1):
-            basins[np.isin(contacts, [g + 1 for g in group])] = k
-        basins[~mine] = 0
-        free = mine & (basins == 0)
-        while free.any():  # geodesic Voronoi: grow every seed one voxel at a time
-            grown = ndimage.grey_dilation(basins, size=(3, 3, 3))
-            step = free & (grown > 0)
-            if not step.any():
-                break
-            basins[step] = grown[step]
-            free &= ~step
+            markers[np.isin(contacts, [g + 1 for g in group])] = k
+        basins = _watershed(mine, markers)
         target = out[box]
         for k in range(2, len(seeds) + 1):
             target[mine & (basins == k)] = next_id
             next_id += 1
     return out
+
+
+def _watershed(mine: np.ndarray, markers: np.ndarray) -> np.ndarray:
+    """Each voxel of ``mine`` to one marker: a watershed of the distance to the component's
+    surface (SimpleITK), so touching tubes part at the neck between them, not where two
+    fronts spreading from their ribs happen to meet (which hands a long cartilage's sternal
+    end to the short one above it)."""
+    depth = ndimage.distance_transform_edt(mine).astype(np.float32)
+    basins = sitk.GetArrayFromImage(
+        sitk.MorphologicalWatershedFromMarkers(
+            sitk.GetImageFromArray(-depth),
+            sitk.GetImageFromArray(markers),
+            markWatershedLine=False,
+            fullyConnected=True,
+        )
+    )
+    return np.where(mine, basins, 0)
 
 
 def _level(smooth: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
