@@ -2,7 +2,11 @@
 
 A template graph of about 245 nodes over the sternum and the cartilage branches is fitted to
 P_ct by a geodesic self-organizing map (G_ct), carried by the coarse alignment and fitted again
-to P_us (G_us); nodes correspond by construction. Each node gets the rigid transform (Kabsch)
+to P_us (G_us); nodes correspond by construction. In both fits a point is matched only to
+nodes of its own branch: its label on P_ct; on P_us, the template branch its piece is paired
+with (``ribpath.branches``). The neighbourhood stays geodesic over the whole graph. The
+compounded "fake sternum" does not enter the P_us fit (it is a rectangle between the
+innermost cartilage ends, not the sternum's surface); the sternum's nodes follow the branches. Each node gets the rigid transform (Kabsch)
 that maps its neighbourhood of G_ct onto G_us: its ``rings``-ring along the graph plus every
 node within ``local_mm`` (a chain alone leaves the roll about its branch undefined);
 any template point moves by the Gaussian-weighted blend of its nearest nodes' transforms.
@@ -22,10 +26,11 @@ from pydantic import Field, model_validator
 from scipy.spatial import cKDTree
 
 from ribpath import DataError, Method, Params, hookimpl
+from ribpath.branches import observed_branches
 from ribpath.geometry import check_cloud, kabsch
 from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
 
-from .graph import template_graph
+from .graph import STERNUM, template_graph
 from .som import Schedule, fit_som, support
 
 
@@ -40,7 +45,7 @@ class DenseGraphParams(Params):
     batch: int = Field(256, ge=1, le=100_000, description="points per best-match search")
     gate_mm: float = Field(12.0, gt=0, le=200, description="ignore points farther from a node")
     us_sigma_start_mm: float = Field(
-        8.0,
+        5.0,
         gt=0,
         le=500,
         description="geodesic radius of the P_us fit's first epoch (it "
@@ -58,6 +63,13 @@ class DenseGraphParams(Params):
         10.0, gt=0, le=100, description="P_us points this near a node's aligned place support it"
     )
     grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
+    branch_eps_mm: float = Field(
+        3.0, gt=0.5, le=20, description="DBSCAN radius splitting P_us into cartilage branches"
+    )
+    min_branch_points: int = Field(30, ge=5, le=100_000, description="smallest branch piece")
+    match_mm: float = Field(
+        8.0, gt=0, le=100, description="a piece joins the aligned template branch this near"
+    )
 
     @model_validator(mode="after")
     def _decay(self) -> DenseGraphParams:
@@ -99,27 +111,78 @@ class NodeWarp:
         return np.einsum("qk,qki->qi", w, moved)
 
 
+def _branch_index(graph: Any) -> tuple[list[str], np.ndarray]:
+    names = sorted(set(graph.branch.tolist()))
+    return names, np.array([names.index(b) for b in graph.branch])
+
+
+def _ct_groups(branch_names: list[str], labels: np.ndarray, names: dict[int, str]) -> np.ndarray:
+    """Branch index of every P_ct point (its label), -1 for labels the graph has no nodes on."""
+    group = np.full(len(labels), -1)
+    for v, n in names.items():
+        if n in branch_names:
+            group[labels == v] = branch_names.index(n)
+    return group
+
+
+def _us_groups(
+    branch_names: list[str],
+    aligned: np.ndarray,
+    labels: np.ndarray,
+    names: dict[int, str],
+    fixed_poly: Any,
+    p: DenseGraphParams,
+) -> np.ndarray:
+    """Branch index of every P_us point (``ribpath.branches``), -1 for points on no branch.
+    The compounded sternum is left out: it is a rectangle joining the innermost cartilage
+    ends, not the sternum's surface, so the sternum's nodes follow the branches instead."""
+    fixed = np.asarray(fixed_poly.points, float)
+    template = {
+        n: aligned[labels == v] for v, n in names.items() if n in branch_names and n != STERNUM
+    }
+    found = observed_branches(
+        template,
+        fixed,
+        np.asarray(fixed_poly.point_data["label"]),
+        label_names(fixed_poly),
+        p.branch_eps_mm,
+        p.min_branch_points,
+        p.match_mm,
+    )
+    group = np.full(len(fixed), -1)
+    for n, idx in found.items():
+        group[idx] = branch_names.index(n)
+    return group
+
+
 def register(
     moving: np.ndarray,
     labels: np.ndarray,
     names: dict[int, str],
-    fixed: np.ndarray,
+    fixed_poly: Any,
     initial: LinearTransform,
     p: DenseGraphParams,
 ) -> dict[str, Any]:
     """Both SOM fits, the local transforms and the warp of the template."""
+    fixed = np.asarray(fixed_poly.points, float)
     graph = template_graph(moving, labels, names, p.nodes)
+    branch_names, node_group = _branch_index(graph)
     rng = np.random.default_rng(p.seed)
     sch = p.schedule()
-    g_ct = fit_som(graph.nodes, graph.geodesic_mm, moving, sch, rng)
+    ct_group = _ct_groups(branch_names, labels, names)
+    g_ct = fit_som(graph.nodes, graph.geodesic_mm, moving, sch, rng, (node_group, ct_group))
     start = initial.apply(g_ct)
     sch_us = replace(
         sch,
         sigma_start_mm=max(p.us_sigma_start_mm, p.sigma_end_mm),
         lr_start=max(p.us_lr_start, p.lr_end),
     )
-    g_us = fit_som(start, graph.geodesic_mm, fixed, sch_us, rng)
-    sup = support(start, fixed, p.support_mm)
+    us_group = _us_groups(branch_names, initial.apply(moving), labels, names, fixed_poly, p)
+    g_us = fit_som(start, graph.geodesic_mm, fixed, sch_us, rng, (node_group, us_group))
+    sup = np.zeros(len(start), int)
+    for g in np.unique(node_group):
+        on = node_group == g
+        sup[on] = support(start[on], fixed[us_group == g], p.support_mm)
     ok = sup >= p.min_support
     tree = cKDTree(start)
     hoods = []
@@ -133,7 +196,7 @@ def register(
     branches = sorted(
         str(b)
         for b in np.unique(graph.branch)
-        if (sup[graph.branch == b] < p.min_support).mean() > 0.5
+        if b != STERNUM and (sup[graph.branch == b] < p.min_support).mean() > 0.5
     )
     return {
         "graph": graph,
@@ -155,12 +218,14 @@ def run_dense_graph(inputs: Mapping[str, Any], p: DenseGraphParams) -> dict[str,
     check_cloud(fixed, "fixed", 20)
     if "label" not in moving_poly.point_data or "label_names" not in moving_poly.field_data:
         raise DataError("moving: the dense graph needs the template cloud's labels (P_ct)")
+    if "label" not in fixed_poly.point_data or "label_names" not in fixed_poly.field_data:
+        raise DataError("fixed: the dense graph needs P_us labelled by side (compounding)")
     initial = inputs.get("initial") or LinearTransform.identity()
     fit = register(
         moving,
         np.asarray(moving_poly.point_data["label"]),
         label_names(moving_poly),
-        fixed,
+        fixed_poly,
         initial,
         p,
     )

@@ -5,7 +5,9 @@ Per epoch ``e`` of ``E`` the learning rate and the neighbourhood radius are func
 alone (geometric from their start to their end values), so they never compound. Each epoch
 draws a fresh random sample of the cloud and walks it in mini-batches; each mini-batch finds its
 best-matching units afresh (KD-tree over the current nodes), so BMUs are never stale by more
-than one mini-batch, and applies W_i += lr(e) * sum_k theta(bmu_k, i) (P_k - W_i) / max(1,
+than one mini-batch; with groups, a point's BMU is sought among its own branch's nodes only
+(its label on P_ct, its paired piece on P_us), so a coarse alignment's error cannot hand one
+cartilage's points to the next one's nodes, and applies W_i += lr(e) * sum_k theta(bmu_k, i) (P_k - W_i) / max(1,
 sum_k theta) with theta = exp(-d_geo(bmu_k, i)^2 / 2 sigma(e)^2), as one matrix product.
 """
 
@@ -42,17 +44,30 @@ def fit_som(
     points: np.ndarray,
     schedule: Schedule,
     rng: np.random.Generator,
+    groups: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """Nodes (N, 3) moved onto ``points`` (M, 3)."""
+    """Nodes (N, 3) moved onto ``points`` (M, 3). With ``groups`` = (node group (N,), point
+    group (M,)), a point's best-matching unit is sought only among the nodes of its group
+    (its cartilage branch); points of group -1 are ignored."""
     w = nodes.astype(float).copy()
+    if groups is not None:
+        node_group, point_group = groups
+        keep = point_group >= 0
+        points, point_group = points[keep], point_group[keep]
+        members = {g: np.flatnonzero(node_group == g) for g in np.unique(point_group)}
+        members = {g: m for g, m in members.items() if len(m)}
     d2 = np.where(np.isfinite(geodesic_mm), geodesic_mm, 1e9) ** 2
     for epoch in range(schedule.epochs):
         lr, sigma = schedule.at(epoch)
         theta_table = np.exp(-d2 / (2 * sigma * sigma))
-        sample = points[rng.choice(len(points), min(schedule.sample, len(points)), replace=False)]
+        pick = rng.choice(len(points), min(schedule.sample, len(points)), replace=False)
+        sample = points[pick]
         for s in range(0, len(sample), schedule.batch):
             p = sample[s : s + schedule.batch]
-            dist, bmu = cKDTree(w).query(p)
+            if groups is None:
+                dist, bmu = cKDTree(w).query(p)
+            else:
+                dist, bmu = _grouped_bmu(w, p, point_group[pick[s : s + schedule.batch]], members)
             near = dist <= schedule.gate_mm
             if not near.any():
                 continue
@@ -61,6 +76,20 @@ def fit_som(
             pull = theta.T @ p[near] - mass[:, None] * w
             w += lr * pull / np.maximum(mass, 1.0)[:, None]
     return w
+
+
+def _grouped_bmu(
+    w: np.ndarray, p: np.ndarray, group: np.ndarray, members: dict[int, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest node of each point's own group (inf where its group has no nodes)."""
+    dist, bmu = np.full(len(p), np.inf), np.zeros(len(p), int)
+    for g in np.unique(group):
+        if g not in members:
+            continue
+        sel = group == g
+        dist[sel], i = cKDTree(w[members[g]]).query(p[sel])
+        bmu[sel] = members[g][i]
+    return dist, bmu
 
 
 def support(nodes: np.ndarray, points: np.ndarray, radius_mm: float) -> np.ndarray:

@@ -1,8 +1,8 @@
 """Keypoint skeleton-graph registration (Jiang et al., RAL 2023): ``registration.keypoint-graph``.
 
 The predecessor of the dense skeleton graph. After the coarse alignment, P_us is split into
-its cartilage branches (DBSCAN per side) and each piece is paired with the aligned template
-branch it lies on. Each branch pair gives skeleton keypoints (slab centroids along the branch
+its cartilage branches and each piece is paired with the aligned template branch it lies on
+(``ribpath.branches``). Each branch pair gives skeleton keypoints (slab centroids along the branch
 from its sternal end) that correspond by index; a thin-plate spline through the keypoint pairs
 (SciPy ``RBFInterpolator``, smoothed) is the non-rigid map. Template branches with no patient
 piece have no keypoints and follow the spline's extrapolation: they are reported.
@@ -18,12 +18,11 @@ from pydantic import Field
 from scipy.interpolate import RBFInterpolator
 
 from ribpath import DataError, Method, Params, hookimpl
+from ribpath.branches import observed_branches
 from ribpath.geometry import check_cloud
 from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
 
-from .keypoints import axis_of, branches, match, skeleton
-
-SIDES = {"L": "left", "R": "right"}
+from .keypoints import axis_of, skeleton
 
 
 class KeypointParams(Params):
@@ -61,35 +60,30 @@ def run_keypoint_graph(inputs: Mapping[str, Any], p: KeypointParams) -> dict[str
     m_labels, m_names = _sides(moving_poly)
     f_labels, f_names = _sides(fixed_poly)
     midline = aligned.mean(axis=0)
+    template = {
+        n: aligned[m_labels == v]
+        for v, n in m_names.items()
+        if n[1:].isdigit() and (m_labels == v).sum() >= 10
+    }
+    paired = observed_branches(
+        template, fixed, f_labels, f_names, p.branch_eps_mm, p.min_branch_points, p.match_mm
+    )
     src, dst, used, missed = [], [], {}, []
-    for side, side_name in SIDES.items():
-        template = {
-            n: aligned[m_labels == v]
-            for v, n in m_names.items()
-            if n[:1] == side and n[1:].isdigit() and (m_labels == v).sum() >= 10
-        }
-        # the patient's side: its own labels (left/right) or branch labels of that side
-        values = [
-            v for v, n in f_names.items() if n == side_name or (n[:1] == side and n[1:].isdigit())
-        ]
-        side_points = fixed[np.isin(f_labels, values)]
-        pieces = branches(side_points, p.branch_eps_mm, p.min_branch_points)
-        paired = match(template, pieces, side_points, p.match_mm)
-        for name, pts in template.items():
-            if name not in paired:
-                missed.append(name)
-                continue
-            axis = axis_of(pts, midline)
-            a = skeleton(pts, axis, p.spacing_mm)
-            b = skeleton(side_points[paired[name]], axis, p.spacing_mm)
-            k = min(len(a), len(b))
-            both = ~np.isnan(a[:k]).any(axis=1) & ~np.isnan(b[:k]).any(axis=1)
-            if not both.any():
-                missed.append(name)
-                continue
-            src.append(a[:k][both])
-            dst.append(b[:k][both])
-            used[name] = int(both.sum())
+    for name, pts in template.items():
+        if name not in paired:
+            missed.append(name)
+            continue
+        axis = axis_of(pts, midline)
+        a = skeleton(pts, axis, p.spacing_mm)
+        b = skeleton(fixed[paired[name]], axis, p.spacing_mm)
+        k = min(len(a), len(b))
+        both = ~np.isnan(a[:k]).any(axis=1) & ~np.isnan(b[:k]).any(axis=1)
+        if not both.any():
+            missed.append(name)
+            continue
+        src.append(a[:k][both])
+        dst.append(b[:k][both])
+        used[name] = int(both.sum())
     if sum(used.values()) < 4:
         raise DataError(
             f"fixed: only {sum(used.values())} keypoint pairs (branches matched: "

@@ -1,4 +1,4 @@
-"""Skeleton keypoints of cartilage branches and their pairing between template and patient.
+"""Skeleton keypoints of a cartilage branch, paired by index between template and patient.
 
 A branch's skeleton is sampled by slab centroids every ``spacing`` mm along its principal
 axis, starting at its sternal (medial) end, which every sweep over the cartilages sees; a
@@ -9,20 +9,6 @@ their own medial ends, and keypoints pair by index up to the shorter of the two.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
-from sklearn.cluster import DBSCAN
-
-
-def branches(points: np.ndarray, eps_mm: float, min_points: int) -> list[np.ndarray]:
-    """Index arrays of the connected pieces (DBSCAN) of one side's cartilage points."""
-    if len(points) < min_points:
-        return []
-    labels = DBSCAN(eps=eps_mm, min_samples=4).fit_predict(points)
-    return [
-        np.flatnonzero(labels == k)
-        for k in np.unique(labels)
-        if k >= 0 and (labels == k).sum() >= min_points
-    ]
 
 
 def axis_of(points: np.ndarray, midline: np.ndarray) -> np.ndarray:
@@ -44,23 +30,3 @@ def skeleton(points: np.ndarray, axis: np.ndarray, spacing: float) -> np.ndarray
         if inside.sum() >= 3:
             out[k] = points[inside].mean(axis=0)
     return out
-
-
-def match(
-    template: dict[str, np.ndarray], pieces: list[np.ndarray], points: np.ndarray, gate_mm: float
-) -> dict[str, np.ndarray]:
-    """Patient points of each aligned template branch. Each piece goes to the branch its
-    points lie nearest to; a piece that partial volume or noise fused across two branches
-    (a third or more of its points nearer another) is split between them by nearest branch.
-    Points farther than ``gate_mm`` from every branch are left out."""
-    names = list(template)
-    dist = np.stack([cKDTree(template[n]).query(points)[0] for n in names], axis=1)
-    nearest = dist.argmin(axis=1)
-    out: dict[str, list[np.ndarray]] = {}
-    for piece in pieces:
-        votes = np.bincount(nearest[piece], minlength=len(names)) / len(piece)
-        for b in np.flatnonzero(votes >= 0.35):
-            mine = piece[(nearest[piece] == b) & (dist[piece, b] <= gate_mm)]
-            if len(mine):
-                out.setdefault(names[b], []).append(mine)
-    return {name: np.concatenate(p) for name, p in out.items()}

@@ -46,6 +46,39 @@ def test_dense_graph_beats_the_alignment_and_is_deterministic(pair) -> None:
     assert out["diagnostics"]["residual_mm"] < 2.0
 
 
+def test_every_fitted_node_stays_on_its_own_cartilage(pair) -> None:
+    """The coarse alignment is millimetres off; no branch's nodes may end on the next one."""
+    d = run_dense_graph(pair, DenseGraphParams())["diagnostics"]
+    f = pair["fixed"]
+    lut, labels = label_names(f), np.asarray(f.point_data["label"])
+    g_us, branch = np.array(d["g_us"]), np.array(d["node_branch"])
+    unsupported = set(d["unsupported_nodes"])
+    names = sorted(n for n in lut.values() if n != "sternum")
+    dist = np.stack(
+        [
+            np.linalg.norm(g_us[:, None] - np.asarray(f.points)[labels == k][None], axis=2).min(1)
+            for k in [next(v for v, n in lut.items() if n == name) for name in names]
+        ],
+        axis=1,
+    )
+    on = np.array([b != "sternum" and i not in unsupported for i, b in enumerate(branch)])
+    nearest = np.array(names)[dist.argmin(1)]
+    assert (nearest[on] == branch[on]).mean() > 0.97
+    # G_ct spans each template branch: the fit to P_ct neither slides a chain along its
+    # cartilage nor lets the sternum's points pull it in
+    m = pair["moving"]
+    m_lut, m_labels = label_names(m), np.asarray(m.point_data["label"])
+    g_ct = np.array(d["g_ct"])
+    for value, name in m_lut.items():
+        if name == "sternum":
+            continue
+        pts = np.asarray(m.points)[m_labels == value]
+        axis = np.linalg.svd(pts - pts.mean(0), full_matrices=False)[2][0]
+        t, n = (pts - pts.mean(0)) @ axis, (g_ct[branch == name] - pts.mean(0)) @ axis
+        assert np.ptp(n) > 0.5 * np.ptp(t), name
+        assert abs(np.median(n) - np.median(t)) < 0.1 * np.ptp(t), name
+
+
 def _without(pair, names: set[str]) -> dict:
     f = pair["fixed"]
     lut = label_names(f)
