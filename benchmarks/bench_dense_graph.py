@@ -6,8 +6,9 @@ Template: a phantom template's labelled cartilage 2-5 + sternum surface; patient
 subject's, in the robot frame, partial as a sweep sees it; both resampled to ``--points`` points
 (jittered copies, 0.3 mm). Times the whole ``registration.dense-graph`` run (graph, both SOM
 fits, local fits, warp of the template, the stored displacement field), then the SOM fits
-alone against a loop implementation of the same algorithm: one sample at a time, its BMU by a
-loop over the nodes and the update by a loop over the nodes, as the published research code
+alone (the P_ct fit: each point's BMU among its own branch's nodes) against a loop
+implementation of the same algorithm: one sample at a time, its BMU by a loop over the nodes
+and the update by a loop over the nodes, as the published research code
 does, with the same per-epoch schedule.
 """
 
@@ -29,15 +30,19 @@ from ribpath_reg_dense_graph.graph import template_graph
 from ribpath_reg_dense_graph.som import fit_som
 
 
-def loop_som(nodes, geodesic, points, sch, rng) -> np.ndarray:
+def loop_som(nodes, geodesic, points, sch, rng, node_group, point_group) -> np.ndarray:
     w = [list(map(float, n)) for n in nodes]
     n = len(w)
+    keep = point_group >= 0
+    points, point_group = points[keep], point_group[keep]
     for epoch in range(sch.epochs):
         lr, sigma = sch.at(epoch)
-        sample = points[rng.choice(len(points), min(sch.sample, len(points)), replace=False)]
-        for p in sample.tolist():
+        pick = rng.choice(len(points), min(sch.sample, len(points)), replace=False)
+        for p, group in zip(points[pick].tolist(), point_group[pick].tolist(), strict=True):
             best, bmu = math.inf, 0
             for i in range(n):
+                if node_group[i] != group:
+                    continue
                 d = (w[i][0] - p[0]) ** 2 + (w[i][1] - p[1]) ** 2 + (w[i][2] - p[2]) ** 2
                 if d < best:
                     best, bmu = d, i
@@ -94,13 +99,21 @@ def main() -> None:
         f"{np.median(times):.2f} s over {a.repeats}"
     )
     m = np.asarray(moving.points)
-    g = template_graph(m, np.asarray(moving.point_data["label"]), label_names(moving), p.nodes)
+    labels, names = np.asarray(moving.point_data["label"]), label_names(moving)
+    g = template_graph(m, labels, names, p.nodes)
+    branch = sorted(set(g.branch.tolist()))
+    node_group = np.array([branch.index(b) for b in g.branch])
+    point_group = np.array([branch.index(names[v]) if names[v] in branch else -1 for v in labels])
     sch = p.schedule()
     t = time.perf_counter()
-    fast = fit_som(g.nodes, g.geodesic_mm, m, sch, np.random.default_rng(1))
+    fast = fit_som(
+        g.nodes, g.geodesic_mm, m, sch, np.random.default_rng(1), (node_group, point_group)
+    )
     t_fast = time.perf_counter() - t
     t = time.perf_counter()
-    slow = loop_som(g.nodes, g.geodesic_mm, m, sch, np.random.default_rng(1))
+    slow = loop_som(
+        g.nodes, g.geodesic_mm, m, sch, np.random.default_rng(1), node_group, point_group
+    )
     t_slow = time.perf_counter() - t
     gap = np.linalg.norm(fast - slow, axis=1).mean()
     print(

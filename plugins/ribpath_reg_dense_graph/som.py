@@ -5,10 +5,11 @@ Per epoch ``e`` of ``E`` the learning rate and the neighbourhood radius are func
 alone (geometric from their start to their end values), so they never compound. Each epoch
 draws a fresh random sample of the cloud and walks it in mini-batches; each mini-batch finds its
 best-matching units afresh (KD-tree over the current nodes), so BMUs are never stale by more
-than one mini-batch; with groups, a point's BMU is sought among its own branch's nodes only
-(its label on P_ct, its paired piece on P_us), so a coarse alignment's error cannot hand one
-cartilage's points to the next one's nodes, and applies W_i += lr(e) * sum_k theta(bmu_k, i) (P_k - W_i) / max(1,
-sum_k theta) with theta = exp(-d_geo(bmu_k, i)^2 / 2 sigma(e)^2), as one matrix product.
+than one mini-batch, and applies W_i += lr(e) * sum_k theta(bmu_k, i) (P_k - W_i) / max(1,
+sum_k theta) with theta = exp(-d_geo(bmu_k, i)^2 / 2 sigma(e)^2), as one matrix product. With
+groups, a point's BMU is sought among its own branch's nodes only (its label on P_ct, its
+paired piece on P_us), so a coarse alignment's error cannot hand one cartilage's points to the
+next one's nodes.
 """
 
 from __future__ import annotations
