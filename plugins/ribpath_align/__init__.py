@@ -1,12 +1,12 @@
 """Coarse rigid alignment of the template cloud onto the patient cloud: ``alignment.sternum-pca``.
 
-Both clouds get a PCA frame (cartilages 2-5, without the sternum: widest left-right, then
-cranio-caudal, thinnest antero-posterior). The four proper rotations that map one frame
+Both clouds get a PCA frame (cartilages 2-5 and the sternum beside them: widest left-right,
+then cranio-caudal, thinnest antero-posterior). The four proper rotations that map one frame
 onto the other (the signs of the axes are ambiguous) are each refined by a short rigid ICP of
 the patient cloud onto the template (what a sweep saw is a part of the template, so every
 observed point has a partner, not the reverse) and scored by the fraction of moved points with
-a partner within ``gate_mm``, less a penalty when labels both clouds carry (L2..R5, left,
-right) land away from their namesakes; with three or more shared labels a fit of their
+a partner within ``gate_mm``, less a penalty when labels both clouds carry (sternum, L2..R5,
+left, right) land away from their namesakes; with three or more shared labels a fit of their
 centroids is a fifth hypothesis. The best hypothesis wins; every registration method starts
 from it, so the patient may lie at any pose under the robot.
 """
@@ -44,23 +44,25 @@ SIDE_OF = {"L": "left", "R": "right"}
 def _comparable(poly: Any, branches: tuple[int, ...]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The points both kinds of cloud show, and the centroid of each named part.
 
-    Only cartilages: a CT cloud holds the whole sternum, a compounded one a rectangle joining
-    the innermost cartilage ends in its place, and the two disagree in extent, width and tilt
-    (with them, the alignment alone scored 5.6 and 8.0 mm on two phantom cohorts; without, 4.6
-    and 7.1). Branch labels (L2..R5) also count towards their side (``left``/``right``), which
-    is all a compounded cloud can name; branches numbered outside ``branches`` are left out.
+    A CT cloud holds the whole sternum, a sweep only the stretch beside the cartilages it
+    crossed; so the sternum is cut to the cartilages' cranio-caudal extent (their second
+    principal axis) before it weighs on the PCA frame. Branch labels (L2..R5) also count
+    towards their side (``left``/``right``), which is all a compounded cloud can name; branches
+    numbered outside ``branches`` are left out.
     """
     pts = np.asarray(poly.points, float)
     if "label" not in poly.point_data or "label_names" not in poly.field_data:
         return pts, {}
     labels = np.asarray(poly.point_data["label"])
     names = label_names(poly)
-    other = [
-        v
-        for v, n in names.items()
-        if n == "sternum" or (n[1:].isdigit() and int(n[1:]) not in branches)
-    ]
+    sternum = np.isin(labels, [v for v, n in names.items() if n == "sternum"])
+    other = [v for v, n in names.items() if n[1:].isdigit() and int(n[1:]) not in branches]
     keep = ~np.isin(labels, other)
+    if sternum.any() and (~sternum).sum() >= 10:
+        _, axes, _ = pca_frame(pts[~sternum])
+        along = pts @ axes[1]
+        lo, hi = along[~sternum].min(), along[~sternum].max()
+        keep &= ~sternum | ((along >= lo) & (along <= hi))
     groups: dict[str, np.ndarray] = {}
     for value, name in names.items():
         groups.setdefault(name, np.zeros(len(pts), bool))[labels == value] = True
