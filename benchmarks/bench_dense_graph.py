@@ -25,7 +25,7 @@ import numpy as np
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import label_names, labelled_points
-from ribpath_reg_dense_graph import DenseGraphParams, run_dense_graph
+from ribpath_reg_dense_graph import DenseGraphParams, branch_index, label_groups, run_dense_graph
 from ribpath_reg_dense_graph.graph import template_graph
 from ribpath_reg_dense_graph.som import fit_som
 
@@ -101,9 +101,8 @@ def main() -> None:
     m = np.asarray(moving.points)
     labels, names = np.asarray(moving.point_data["label"]), label_names(moving)
     g = template_graph(m, labels, names, p.nodes)
-    branch = sorted(set(g.branch.tolist()))
-    node_group = np.array([branch.index(b) for b in g.branch])
-    point_group = np.array([branch.index(names[v]) if names[v] in branch else -1 for v in labels])
+    branch, node_group = branch_index(g)
+    point_group = label_groups(branch, labels, names)
     sch = p.schedule()
     t = time.perf_counter()
     fast = fit_som(

@@ -17,8 +17,8 @@ import argparse
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
-from ribpath.benchmark import PAIR_STAGES, Cohort, _run, prepare_patient, prepare_template
-from ribpath.scene import DisplacementFieldTransform, Node, Scene
+from ribpath.benchmark import Cohort, prepare_patient, prepare_template, transfer_with
+from ribpath.scene import DisplacementFieldTransform, Scene
 
 
 def true_map(template: np.ndarray, patient: np.ndarray, count: int = 4000):
@@ -52,16 +52,11 @@ def main() -> None:
                 np.asarray(scene.get("template_gt_cartilage_surface").data.points),
                 np.asarray(scene.get("gt_cartilage_surface").data.points),
             )
-            cloud = scene.get("cartilage_points").data
-            pts = np.asarray(cloud.points)
+            pts = np.asarray(scene.get("cartilage_points").data.points)
             field = DisplacementFieldTransform.from_function(
                 warp, pts.min(0) - 15, pts.max(0) + 15, 4.0
             )
-            moved = cloud.copy()
-            moved.points = field.apply(pts)
-            scene.add(Node("transform", "transform", field, "none", {}))
-            scene.add(Node("registered_points", "points", moved, "patient"))
-            _run(c, scene, PAIR_STAGES[2:], {})
+            transfer_with(c, scene, field)
             table = scene.get("evaluation").data
             err = table["path_error_mm"]
             errors += err["per_waypoint"]

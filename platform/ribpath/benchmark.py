@@ -137,16 +137,24 @@ def run_pair(
         return {**row, "error": str(exc), "per_waypoint_mm": []}
 
 
+def transfer_with(
+    c: Cohort, scene: Scene, transform: Any, meta: dict | None = None
+) -> dict[str, dict]:
+    """Transfer and evaluate with ``transform`` standing in for a registration (a baseline, or
+    a reference map): the template cloud it moves and the transform go into ``scene``."""
+    moved = scene.get("cartilage_points").data.copy()
+    moved.points = transform.apply(np.asarray(moved.points))
+    scene.add(Node("transform", "transform", transform, "none", meta or {}))
+    scene.add(Node("registered_points", "points", moved, "patient"))
+    return {s["stage"]: s for s in _run(c, scene, PAIR_STAGES[2:], {})}
+
+
 def _score_pair(c: Cohort, template: dict, patient: dict, method: str) -> dict[str, Any]:
     scene = Scene([*template["nodes"], *patient["nodes"]])
     if method == ALIGNMENT_ONLY:
         steps = {s["stage"]: s for s in _run(c, scene, ("alignment",), {})}
         aligned = scene.get("alignment")
-        moved = scene.get("cartilage_points").data.copy()
-        moved.points = aligned.data.apply(np.asarray(moved.points))
-        scene.add(Node("transform", "transform", aligned.data, "none", dict(aligned.meta)))
-        scene.add(Node("registered_points", "points", moved, "patient"))
-        steps |= {s["stage"]: s for s in _run(c, scene, PAIR_STAGES[2:], {})}
+        steps |= transfer_with(c, scene, aligned.data, dict(aligned.meta))
         steps["registration"] = {**steps["alignment"], "stage": "registration"}
     else:
         steps = {s["stage"]: s for s in _run(c, scene, PAIR_STAGES, {"registration": method})}

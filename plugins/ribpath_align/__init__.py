@@ -21,6 +21,7 @@ import open3d as o3d
 from pydantic import Field
 
 from ribpath import Method, Params, hookimpl
+from ribpath.branches import SIDES
 from ribpath.geometry import check_cloud, kabsch, nearest_distances, pca_frame
 from ribpath.scene import LinearTransform, label_names
 
@@ -36,9 +37,6 @@ class AlignParams(Params):
     )
     icp_iterations: int = Field(40, ge=0, le=500, description="ICP refinement per hypothesis")
     max_points: int = Field(4000, ge=100, le=100_000, description="points per cloud used")
-
-
-SIDE_OF = {"L": "left", "R": "right"}
 
 
 def _comparable(poly: Any, branches: tuple[int, ...]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -66,7 +64,7 @@ def _comparable(poly: Any, branches: tuple[int, ...]) -> tuple[np.ndarray, dict[
     groups: dict[str, np.ndarray] = {}
     for value, name in names.items():
         groups.setdefault(name, np.zeros(len(pts), bool))[labels == value] = True
-        side = SIDE_OF.get(name[:1]) if name[1:].isdigit() else None
+        side = SIDES.get(name[:1]) if name[1:].isdigit() else None
         if side:
             groups.setdefault(side, np.zeros(len(pts), bool))[labels == value] = True
     centroids = {

@@ -112,12 +112,13 @@ class NodeWarp:
         return np.einsum("qk,qki->qi", w, moved)
 
 
-def _branch_index(graph: Any) -> tuple[list[str], np.ndarray]:
+def branch_index(graph: Any) -> tuple[list[str], np.ndarray]:
+    """The graph's branch names (sorted) and each node's index into them."""
     names = sorted(set(graph.branch.tolist()))
     return names, np.array([names.index(b) for b in graph.branch])
 
 
-def _ct_groups(branch_names: list[str], labels: np.ndarray, names: dict[int, str]) -> np.ndarray:
+def label_groups(branch_names: list[str], labels: np.ndarray, names: dict[int, str]) -> np.ndarray:
     """Branch index of every P_ct point (its label), -1 for labels the graph has no nodes on."""
     group = np.full(len(labels), -1)
     for v, n in names.items():
@@ -167,10 +168,10 @@ def register(
     """Both SOM fits, the local transforms and the warp of the template."""
     fixed = np.asarray(fixed_poly.points, float)
     graph = template_graph(moving, labels, names, p.nodes)
-    branch_names, node_group = _branch_index(graph)
+    branch_names, node_group = branch_index(graph)
     rng = np.random.default_rng(p.seed)
     sch = p.schedule()
-    ct_group = _ct_groups(branch_names, labels, names)
+    ct_group = label_groups(branch_names, labels, names)
     g_ct = fit_som(graph.nodes, graph.geodesic_mm, moving, sch, rng, (node_group, ct_group))
     start = initial.apply(g_ct)
     sch_us = replace(
