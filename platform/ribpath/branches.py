@@ -2,7 +2,11 @@
 labelled template (P_ct): the pairing the graph registrations share.
 
 P_us knows only left, right (and the compounded sternum); the template knows every branch.
-Each side of P_us is split into connected pieces (DBSCAN); a piece goes to the aligned template
+Each side of P_us is first fitted to that side of the aligned template by a rigid ICP (open3d)
+whose pairs reach at most a few millimetres: the coarse alignment is one rigid motion for the
+whole chest, so one side can sit several millimetres off, enough to hand the sternal end of
+cartilage 6 (which touches 5 there, so one DBSCAN piece holds both) to cartilage 5.
+Then each side is split into connected pieces (DBSCAN); a piece goes to the aligned template
 branch its points lie nearest to, or, when partial volume or noise fused it across two
 branches (a third or more of its points nearer another), is split between them by nearest
 branch. Deciding per piece rather than per point keeps a coarse alignment's few millimetres
@@ -12,6 +16,7 @@ from handing the edge of one cartilage to its neighbour.
 from __future__ import annotations
 
 import numpy as np
+import open3d as o3d
 from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
 
@@ -50,6 +55,26 @@ def match(
     return {name: np.concatenate(p) for name, p in out.items()}
 
 
+def refine_side(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.ndarray:
+    """``points`` moved by the rigid ICP (open3d, point to point, pairs within ``max_mm``)
+    that fits them onto ``template``; unmoved when either holds too few points."""
+    if len(points) < 20 or len(template) < 20:
+        return points
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template))
+    reg = o3d.pipelines.registration
+    fit = reg.registration_icp(
+        cloud,
+        target,
+        max_mm,
+        np.eye(4),
+        reg.TransformationEstimationPointToPoint(),
+        reg.ICPConvergenceCriteria(max_iteration=50),
+    )
+    m = np.asarray(fit.transformation)
+    return points @ m[:3, :3].T + m[:3, 3]
+
+
 def observed_branches(
     template: dict[str, np.ndarray],
     points: np.ndarray,
@@ -58,9 +83,11 @@ def observed_branches(
     eps_mm: float,
     min_points: int,
     gate_mm: float,
+    refine_mm: float,
 ) -> dict[str, np.ndarray]:
     """Indices into ``points`` (P_us, labels ``left``/``right`` or branch names) per template
-    branch (``template``: aligned points by branch name, ``L2`` ... ``R6``)."""
+    branch (``template``: aligned points by branch name, ``L2`` ... ``R6``); each side is
+    refined onto the template by ICP (pairs within ``refine_mm``) before it is paired."""
     out: dict[str, np.ndarray] = {}
     for side, side_name in SIDES.items():
         mine = {n: p for n, p in template.items() if n[:1] == side and n[1:].isdigit()}
@@ -68,6 +95,11 @@ def observed_branches(
             v for v, n in names.items() if n == side_name or (n[:1] == side and n[1:].isdigit())
         ]
         on_side = np.flatnonzero(np.isin(labels, values))
-        found = match(mine, pieces(points[on_side], eps_mm, min_points), points[on_side], gate_mm)
+        if not mine or not len(on_side):
+            continue
+        near = refine_side(
+            np.asarray(points[on_side], float), np.concatenate(list(mine.values())), refine_mm
+        )
+        found = match(mine, pieces(points[on_side], eps_mm, min_points), near, gate_mm)
         out.update({n: on_side[i] for n, i in found.items()})
     return out

@@ -34,6 +34,8 @@ from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_nam
 from .graph import STERNUM, template_graph
 from .som import Schedule, fit_som, support
 
+MAX_LOCAL_MM = 80.0  # the farthest a local fit reaches for nodes off its chain
+
 
 class DenseGraphParams(Params):
     nodes: int = Field(245, ge=20, le=2000, description="template graph nodes (about)")
@@ -45,6 +47,9 @@ class DenseGraphParams(Params):
     sample: int = Field(2048, ge=16, le=1_000_000, description="points drawn per epoch")
     batch: int = Field(256, ge=1, le=100_000, description="points per best-match search")
     gate_mm: float = Field(12.0, gt=0, le=200, description="ignore points farther from a node")
+    batch_steps: int = Field(
+        3, ge=0, le=50, description="batch-map steps over all points that end each SOM fit"
+    )
     us_sigma_start_mm: float = Field(
         5.0,
         gt=0,
@@ -53,12 +58,18 @@ class DenseGraphParams(Params):
         "starts from the aligned G_ct, so it refines rather than unfolds)",
     )
     us_lr_start: float = Field(0.3, gt=0, le=1, description="learning rate, P_us fit, first")
-    rings: int = Field(3, ge=1, le=20, description="N_reg: neighbourhood rings of a local fit")
+    rings: int = Field(2, ge=1, le=20, description="N_reg: neighbourhood rings of a local fit")
     local_mm: float = Field(
-        30.0, ge=0, le=200, description="nodes this near (any branch) join a node's local fit"
+        20.0, ge=0, le=200, description="nodes this near (any branch) join a node's local fit"
+    )
+    min_spread_mm: float = Field(
+        3.0,
+        ge=0,
+        le=50,
+        description="a local fit grows until its nodes spread this far (RMS) off one line",
     )
     blend_nodes: int = Field(12, ge=1, le=50, description="nearest nodes blended per point")
-    blend_mm: float = Field(15.0, gt=0, le=200, description="Gaussian width of the blend (mm)")
+    blend_mm: float = Field(10.0, gt=0, le=200, description="Gaussian width of the blend (mm)")
     min_support: int = Field(5, ge=0, le=10_000, description="P_us points a node needs")
     support_mm: float = Field(
         10.0, gt=0, le=100, description="P_us points this near a node's aligned place support it"
@@ -70,6 +81,13 @@ class DenseGraphParams(Params):
     min_branch_points: int = Field(30, ge=5, le=100_000, description="smallest branch piece")
     match_mm: float = Field(
         8.0, gt=0, le=100, description="a piece joins the aligned template branch this near"
+    )
+    refine_mm: float = Field(
+        6.0,
+        gt=0,
+        le=50,
+        description="pairs of the per-side ICP that fits P_us to the aligned template before "
+        "its pieces are paired with branches",
     )
 
     @model_validator(mode="after")
@@ -88,6 +106,7 @@ class DenseGraphParams(Params):
             self.sample,
             self.batch,
             self.gate_mm,
+            self.batch_steps,
         )
 
 
@@ -150,11 +169,30 @@ def _us_groups(
         p.branch_eps_mm,
         p.min_branch_points,
         p.match_mm,
+        p.refine_mm,
     )
     group = np.full(len(fixed), -1)
     for n, idx in found.items():
         group[idx] = branch_names.index(n)
     return group
+
+
+def _hood(
+    i: int, graph: Any, tree: cKDTree, start: np.ndarray, ok: np.ndarray, p: DenseGraphParams
+) -> np.ndarray:
+    """Nodes of node ``i``'s local fit: its ``rings``-ring and every node within ``local_mm``,
+    the supported ones only when there are enough; the radius grows in 5 mm steps (up to
+    ``MAX_LOCAL_MM``) until the nodes spread ``min_spread_mm`` (RMS) off their main line, since
+    a chain alone leaves the roll about it undefined."""
+    radius = p.local_mm
+    while True:
+        hood = np.union1d(graph.ring(i, p.rings), tree.query_ball_point(start[i], radius))
+        held = hood[ok[hood]]  # unsupported nodes follow their supported neighbours
+        hood = held if len(held) >= 4 else hood
+        spread = np.linalg.svd(start[hood] - start[hood].mean(0), compute_uv=False)[1]
+        if spread / np.sqrt(len(hood)) >= p.min_spread_mm or radius >= MAX_LOCAL_MM:
+            return hood
+        radius += 5.0
 
 
 def register(
@@ -187,11 +225,7 @@ def register(
         sup[on] = support(start[on], fixed[us_group == g], p.support_mm)
     ok = sup >= p.min_support
     tree = cKDTree(start)
-    hoods = []
-    for i in range(len(start)):
-        hood = np.union1d(graph.ring(i, p.rings), tree.query_ball_point(start[i], p.local_mm))
-        held = hood[ok[hood]]  # unsupported nodes follow their supported neighbours
-        hoods.append(held if len(held) >= 4 else hood)
+    hoods = [_hood(i, graph, tree, start, ok, p) for i in range(len(start))]
     mats = np.stack([kabsch(start[h], g_us[h]) for h in hoods])
     warp = NodeWarp(start, mats, p.blend_nodes, p.blend_mm)
     unsupported = np.flatnonzero(~ok)

@@ -10,6 +10,11 @@ sum_k theta) with theta = exp(-d_geo(bmu_k, i)^2 / 2 sigma(e)^2), as one matrix 
 groups, a point's BMU is sought among its own branch's nodes only (its label on P_ct, its
 paired piece on P_us), so a coarse alignment's error cannot hand one cartilage's points to the
 next one's nodes.
+
+The online updates leave the nodes jittering by what the last epochs' samples happened to be.
+``batch_steps`` steps of Kohonen's batch map end the fit: over every point at once, each node
+moves to sum_k theta(bmu_k, i) P_k / sum_k theta(bmu_k, i) at the last epoch's radius, a fixed
+point rather than a sample, so the local fits built on the nodes can be smaller.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+BATCH_CHUNK = 8192  # points per block of a batch-map step (bounds the theta block's memory)
 
 
 @dataclass(frozen=True)
@@ -30,6 +37,7 @@ class Schedule:
     sample: int = 2048  # points drawn per epoch
     batch: int = 256  # points per BMU search
     gate_mm: float = 12.0  # points farther from their BMU are ignored (outliers)
+    batch_steps: int = 3  # batch-map steps over all points after the online epochs
 
     def at(self, epoch: int) -> tuple[float, float]:
         """Learning rate and radius (mm) of ``epoch`` (0-based)."""
@@ -58,6 +66,12 @@ def fit_som(
         members = {g: np.flatnonzero(node_group == g) for g in np.unique(point_group)}
         members = {g: m for g, m in members.items() if len(m)}
     d2 = np.where(np.isfinite(geodesic_mm), geodesic_mm, 1e9) ** 2
+
+    def bmus(p: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if groups is None:
+            return cKDTree(w).query(p)
+        return _grouped_bmu(w, p, point_group[which], members)
+
     for epoch in range(schedule.epochs):
         lr, sigma = schedule.at(epoch)
         theta_table = np.exp(-d2 / (2 * sigma * sigma))
@@ -65,10 +79,7 @@ def fit_som(
         sample = points[pick]
         for s in range(0, len(sample), schedule.batch):
             p = sample[s : s + schedule.batch]
-            if groups is None:
-                dist, bmu = cKDTree(w).query(p)
-            else:
-                dist, bmu = _grouped_bmu(w, p, point_group[pick[s : s + schedule.batch]], members)
+            dist, bmu = bmus(p, pick[s : s + schedule.batch])
             near = dist <= schedule.gate_mm
             if not near.any():
                 continue
@@ -76,6 +87,17 @@ def fit_som(
             mass = theta.sum(0)
             pull = theta.T @ p[near] - mass[:, None] * w
             w += lr * pull / np.maximum(mass, 1.0)[:, None]
+    for _ in range(schedule.batch_steps):  # theta_table is the last epoch's
+        mass, pull = np.zeros(len(w)), np.zeros_like(w)
+        for s in range(0, len(points), BATCH_CHUNK):
+            which = np.arange(s, min(s + BATCH_CHUNK, len(points)))
+            dist, bmu = bmus(points[which], which)
+            near = dist <= schedule.gate_mm
+            theta = theta_table[bmu[near]]
+            mass += theta.sum(0)
+            pull += theta.T @ points[which][near]
+        held = mass > 1e-3  # nodes no point reaches keep their place
+        w[held] = pull[held] / mass[held, None]
     return w
 
 

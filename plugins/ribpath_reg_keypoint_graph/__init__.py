@@ -34,6 +34,13 @@ class KeypointParams(Params):
     match_mm: float = Field(
         8.0, gt=0, le=100, description="a piece joins the aligned template branch this near"
     )
+    refine_mm: float = Field(
+        6.0,
+        gt=0,
+        le=50,
+        description="pairs of the per-side ICP that fits P_us to the aligned template before "
+        "its pieces are paired with branches",
+    )
     smoothing: float = Field(
         100.0, ge=0, le=1e6, description="thin-plate spline smoothing (0 interpolates exactly)"
     )
@@ -66,7 +73,14 @@ def run_keypoint_graph(inputs: Mapping[str, Any], p: KeypointParams) -> dict[str
         if n[1:].isdigit() and (m_labels == v).sum() >= 10
     }
     paired = observed_branches(
-        template, fixed, f_labels, f_names, p.branch_eps_mm, p.min_branch_points, p.match_mm
+        template,
+        fixed,
+        f_labels,
+        f_names,
+        p.branch_eps_mm,
+        p.min_branch_points,
+        p.match_mm,
+        p.refine_mm,
     )
     src, dst, used, missed = [], [], {}, []
     for name, pts in template.items():
