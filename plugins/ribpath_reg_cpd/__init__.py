@@ -22,7 +22,7 @@ MIN_POINTS = 10
 
 
 class CpdParams(Params):
-    beta: float = Field(2.0, gt=0, le=20, description="kernel width, in units of the RMS radius")
+    beta: float = Field(0.5, gt=0, le=20, description="kernel width, in units of the RMS radius")
     lam: float = Field(2.0, gt=0, le=1000, description="smoothness weight lambda")
     w: float = Field(0.1, ge=0, lt=1, description="outlier weight (uniform component)")
     max_iterations: int = Field(150, ge=1, le=5000, description="EM iterations at most")

@@ -3,6 +3,10 @@
 Frames the classifier calls cartilage go through the cartilage fine network and, when their
 mask is anatomically implausible, the VAE snap (nearest valid shape, fused with the mask); the
 others through the mixed fine network.
+The classifier was trained with class-balanced cross-entropy, so its softmax answers as if
+every class were equally common; the log of the training frames' class frequencies (stored with
+its weights) is added to its logits before the argmax, the Bayes correction back to the class
+mix a sweep has (logit adjustment, Menon et al., ICLR 2021).
 Output mask values follow the simulator's: 1 cartilage, 2 rib, 3 sternum, and 4 for bone in a
 frame classed background or transition (its type is not known).
 """
@@ -55,7 +59,9 @@ class CusNet:
         self.coarse = coarse_net(cfg)
         load_part(self.folder, "coarse", self.coarse)
         self.classifier = Classifier(cfg)
-        load_part(self.folder, "classifier", self.classifier)
+        held = load_part(self.folder, "classifier", self.classifier)
+        prior = held.get("class_prior")  # absent from weights trained before it was stored
+        self.log_prior = torch.log(prior.float()) if prior is not None else torch.zeros(1)
         self.fine = {}
         for part in ("fine_mixed", "fine_cartilage"):
             self.fine[part] = FineNet(cfg, self.classifier.features)
@@ -102,6 +108,7 @@ class CusNet:
                 c = self.coarse(x)
                 t = tick("coarse", t)
                 logits, feats = self.classifier(torch.cat([x, (c > 0).float()], 1))
+                logits = logits + self.log_prior
                 cls = logits.argmax(1)
                 t = tick("classification", t)
                 cam = self.classifier.cam(feats, cls, size)

@@ -196,7 +196,9 @@ def train_all(
     """Train all parts on ``frames``; write weights, ``config.json``, ``log.jsonl``.
 
     With ``resume``, parts whose weights are already in ``out`` (an interrupted run with the
-    same config) are loaded instead of trained; the rest are trained as usual."""
+    same config) are loaded instead of trained, keep their ``training.json`` record, and gain
+    any extra tensor their part now stores (the classifier's class prior); the rest are
+    trained as usual."""
     cfg = CONFIGS[config]
     sch = schedule or Schedule()
     out.mkdir(parents=True, exist_ok=True)
@@ -205,6 +207,8 @@ def train_all(
     (out / "config.json").write_text(json.dumps({"config": cfg.to_dict()}, indent=1) + "\n")
     torch.manual_seed(seed)
     logfile = (out / "log.jsonl").open("a" if resume else "w")
+    record_path = out / "training.json"
+    previous = json.loads(record_path.read_text()) if resume and record_path.is_file() else {}
 
     def record(row: dict[str, Any]) -> None:
         logfile.write(json.dumps(row) + "\n")
@@ -213,14 +217,19 @@ def train_all(
             log(row)
 
     def train_part(name: str, model: nn.Module, loss, idx_tr, idx_va, epochs, batch, extra=None):
-        """Fit and save one part, or load it when resuming and its weights exist."""
+        """Fit and save one part, or load it when resuming and its weights exist. ``extra``:
+        name -> function making a tensor stored beside the weights."""
+        extra = extra or {}
         if resume and (out / f"{name}.safetensors").exists():
-            load_part(out, name, model)
+            held = load_part(out, name, model)
             model.eval()
             record({"part": name, "resumed": True})
-            return {"resumed": True}
+            missing = {k: make() for k, make in extra.items() if k not in held}
+            if missing:  # weights from a run before that extra was stored
+                save_part(out, name, model, {**held, **missing})
+            return previous.get(name, {"resumed": True})
         result = fit(name, model, loss, idx_tr, idx_va, epochs, sch.lr, batch, seed, record)
-        save_part(out, name, model, extra() if extra else None)
+        save_part(out, name, model, {k: make() for k, make in extra.items()})
         return result
 
     d = prepare(frames, cfg, seed)
@@ -254,8 +263,11 @@ def train_all(
             x, m = augment(x, g, m)
         return F.cross_entropy(clf(torch.cat([x, m], 1))[0], d.classes[i], weight=weight)
 
+    def prior() -> torch.Tensor:  # the class mix the balanced loss divided out (cusnet.py)
+        return counts / counts.sum()
+
     summary["classifier"] = train_part(
-        "classifier", clf, clf_loss, tr, va, sch.classifier, sch.batch
+        "classifier", clf, clf_loss, tr, va, sch.classifier, sch.batch, {"class_prior": prior}
     )
     for p in clf.parameters():
         p.requires_grad_(False)
@@ -312,7 +324,7 @@ def train_all(
         logits, mu, logvar = vae(y, gv if training else None)
         return vae_loss(logits, y, mu, logvar)
 
-    def vae_bank() -> dict[str, torch.Tensor]:
+    def vae_bank() -> torch.Tensor:
         with torch.no_grad():
             latents = vae.encode(d.vae_cart[np.concatenate([cart_tr, cart_va])])[0].numpy()
 
@@ -320,9 +332,11 @@ def train_all(
             record({"part": "vae_bank", "accepted": k})
 
         bank, summary["vae_bank"] = build_bank(vae, latents, sch.bank, seed, progress=progress)
-        return {"bank": torch.from_numpy(bank)}
+        return torch.from_numpy(bank)
 
-    summary["vae"] = train_part("vae", vae, vae_step, cart_tr, cart_va, sch.vae, 32, vae_bank)
+    summary["vae"] = train_part(
+        "vae", vae, vae_step, cart_tr, cart_va, sch.vae, 32, {"bank": vae_bank}
+    )
 
     # 5. the U-Net baseline (not in the chain): per-pixel classes, cross-entropy + bone Dice
     torch.manual_seed(seed + 2)
@@ -338,8 +352,9 @@ def train_all(
 
     summary["unet"] = train_part("unet", base, unet_loss, tr, va, sch.unet, sch.batch)
 
-    summary["seconds"] = time.perf_counter() - started
+    summary = {**previous, **summary}  # a resumed part keeps what its own run recorded
+    summary["seconds"] = time.perf_counter() - started + float(previous.get("seconds", 0.0))
     summary["schedule"] = asdict(sch)
-    (out / "training.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    record_path.write_text(json.dumps(summary, indent=1, default=float) + "\n")
     logfile.close()
     return summary

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
 from ribpath import DataError
 from ribpath_usseg import (
@@ -89,6 +90,18 @@ def test_tiny_training_run_learns_and_is_repeatable(unseen, tmp_path) -> None:
     assert summary["frames"] == len(frames) and "vae_bank" in summary
     seg = CusNet(tmp_path / "a").segment(frames.images[:8])
     assert seg.masks.shape == frames.images[:8].shape and seg.classes.shape == (8,)
+    # the classifier keeps the class mix its balanced loss divided out (cusnet.py adds it back)
+    part = tmp_path / "a" / "classifier.safetensors"
+    stored = load_file(str(part))
+    prior = stored["extra.class_prior"].float().numpy()
+    share = np.bincount(frames.classes, minlength=len(prior)) / len(frames.classes)
+    assert abs(prior.sum() - 1) < 1e-3 and np.abs(prior - share).max() < 0.12, (prior, share)
+    # weights from before the prior was stored gain it on --resume, their record kept
+    save_file({k: v for k, v in stored.items() if not k.startswith("extra.")}, str(part))
+    train_all(frames, tmp_path / "a", "lite", seed=4, schedule=tiny, resume=True)
+    assert torch.equal(load_file(str(part))["extra.class_prior"], stored["extra.class_prior"])
+    again = json.loads((tmp_path / "a" / "training.json").read_text())
+    assert again["classifier"] == summary["classifier"] and again["vae_bank"] == summary["vae_bank"]
 
 
 def test_shipped_weights_segment_an_unseen_sweep(unseen) -> None:
