@@ -9,7 +9,7 @@ fits, local fits, warp of the template, the stored displacement field), then the
 alone (the P_ct fit: each point's BMU among its own branch's nodes) against a loop
 implementation of the same algorithm: one sample at a time, its BMU by a loop over the nodes
 and the update by a loop over the nodes, as the published research code
-does, with the same per-epoch schedule.
+does, with the same per-epoch schedule and the same closing batch-map steps (loops again).
 """
 
 from __future__ import annotations
@@ -56,6 +56,26 @@ def loop_som(nodes, geodesic, points, sch, rng, node_group, point_group) -> np.n
                 t = lr * math.exp(-g * g / (2 * sigma * sigma))
                 for k in range(3):
                     w[i][k] += t * (p[k] - w[i][k])
+    for _ in range(sch.batch_steps):  # batch map over every point at the last radius
+        num, den = [[0.0, 0.0, 0.0] for _ in range(n)], [0.0] * n
+        for p, group in zip(points.tolist(), point_group.tolist(), strict=True):
+            best, bmu = math.inf, 0
+            for i in range(n):
+                if node_group[i] != group:
+                    continue
+                d = (w[i][0] - p[0]) ** 2 + (w[i][1] - p[1]) ** 2 + (w[i][2] - p[2]) ** 2
+                if d < best:
+                    best, bmu = d, i
+            if best > sch.gate_mm**2:
+                continue
+            row = geodesic[bmu]
+            for i in range(n):
+                if math.isfinite(row[i]):
+                    t = math.exp(-row[i] * row[i] / (2 * sigma * sigma))
+                    den[i] += t
+                    for k in range(3):
+                        num[i][k] += t * p[k]
+        w = [[c / den[i] for c in num[i]] if den[i] > 1e-3 else w[i] for i in range(n)]
     return np.array(w)
 
 
