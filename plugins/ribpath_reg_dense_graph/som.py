@@ -11,10 +11,11 @@ groups, a point's BMU is sought among its own branch's nodes only (its label on 
 paired piece on P_us), so a coarse alignment's error cannot hand one cartilage's points to the
 next one's nodes.
 
-The online updates leave the nodes jittering by what the last epochs' samples happened to be.
+The online updates leave the nodes where the last epochs' samples happened to put them.
 ``batch_steps`` steps of Kohonen's batch map end the fit: over every point at once, each node
-moves to sum_k theta(bmu_k, i) P_k / sum_k theta(bmu_k, i) at the last epoch's radius, a fixed
-point rather than a sample, so the local fits built on the nodes can be smaller.
+moves to sum_k theta(bmu_k, i) P_k / sum_k theta(bmu_k, i) at the last epoch's radius, towards
+the map's fixed point on all the data (on the phantom cohorts this is what let the local fits
+built on the nodes be smaller).
 """
 
 from __future__ import annotations

@@ -1,0 +1,40 @@
+"""Pairing P_us with the aligned template's branches (``ribpath.branches``): one side of the
+patient cloud several millimetres off the alignment still goes to the right cartilages."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ribpath.branches import observed_branches
+from ribpath.scene import label_names
+from tests.reg.conftest import phantom_pair
+
+SIDES = {1: "left", 2: "right", 3: "sternum"}
+
+
+def _pairing(shift_mm: float, refine_mm: float) -> tuple[int, int, int]:
+    """(cartilage points, points paired, points paired with the wrong branch) when the
+    patient's right side sits ``shift_mm`` further towards its next cartilage."""
+    pair = phantom_pair(sides_only=False)
+    f, m = pair["fixed"], pair["moving"]
+    names = label_names(f)
+    true = np.array([names[v] for v in np.asarray(f.point_data["label"])])
+    aligned = pair["initial"].apply(np.asarray(m.points))
+    labels = np.asarray(m.point_data["label"])
+    template = {n: aligned[labels == v] for v, n in label_names(m).items() if n != "sternum"}
+    step = template["R3"].mean(0) - template["R2"].mean(0)
+    points = np.asarray(f.points).copy()
+    right = np.array([n.startswith("R") for n in true])
+    points[right] += shift_mm * step / np.linalg.norm(step)
+    sides = np.array([{"L": 1, "R": 2}.get(n[0], 3) for n in true])
+    got = observed_branches(template, points, sides, SIDES, 3.0, 30, 8.0, refine_mm)
+    wrong = sum(int((true[idx] != n).sum()) for n, idx in got.items())
+    return int((true != "sternum").sum()), sum(len(i) for i in got.values()), wrong
+
+
+def test_a_side_off_the_alignment_is_still_paired_with_its_own_cartilages() -> None:
+    total, paired, wrong = _pairing(8.0, 6.0)
+    assert paired >= 0.95 * total and wrong <= 0.005 * paired, (total, paired, wrong)
+    # without the per-side ICP (pairs within 0.01 mm: no motion) the same shift loses points
+    _, unrefined, _ = _pairing(8.0, 0.01)
+    assert unrefined < paired - 300, (unrefined, paired)
