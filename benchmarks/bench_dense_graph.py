@@ -30,6 +30,18 @@ from ribpath_reg_dense_graph.graph import template_graph
 from ribpath_reg_dense_graph.som import fit_som
 
 
+def loop_bmu(w: list, p: list, group: int, node_group) -> tuple[float, int]:
+    """Squared distance to, and index of, the nearest node of ``group`` (a loop over nodes)."""
+    best, bmu = math.inf, 0
+    for i in range(len(w)):
+        if node_group[i] != group:
+            continue
+        d = (w[i][0] - p[0]) ** 2 + (w[i][1] - p[1]) ** 2 + (w[i][2] - p[2]) ** 2
+        if d < best:
+            best, bmu = d, i
+    return best, bmu
+
+
 def loop_som(nodes, geodesic, points, sch, rng, node_group, point_group) -> np.ndarray:
     w = [list(map(float, n)) for n in nodes]
     n = len(w)
@@ -39,13 +51,7 @@ def loop_som(nodes, geodesic, points, sch, rng, node_group, point_group) -> np.n
         lr, sigma = sch.at(epoch)
         pick = rng.choice(len(points), min(sch.sample, len(points)), replace=False)
         for p, group in zip(points[pick].tolist(), point_group[pick].tolist(), strict=True):
-            best, bmu = math.inf, 0
-            for i in range(n):
-                if node_group[i] != group:
-                    continue
-                d = (w[i][0] - p[0]) ** 2 + (w[i][1] - p[1]) ** 2 + (w[i][2] - p[2]) ** 2
-                if d < best:
-                    best, bmu = d, i
+            best, bmu = loop_bmu(w, p, group, node_group)
             if best > sch.gate_mm**2:
                 continue
             row = geodesic[bmu]
@@ -59,13 +65,7 @@ def loop_som(nodes, geodesic, points, sch, rng, node_group, point_group) -> np.n
     for _ in range(sch.batch_steps):  # batch map over every point at the last radius
         num, den = [[0.0, 0.0, 0.0] for _ in range(n)], [0.0] * n
         for p, group in zip(points.tolist(), point_group.tolist(), strict=True):
-            best, bmu = math.inf, 0
-            for i in range(n):
-                if node_group[i] != group:
-                    continue
-                d = (w[i][0] - p[0]) ** 2 + (w[i][1] - p[1]) ** 2 + (w[i][2] - p[2]) ** 2
-                if d < best:
-                    best, bmu = d, i
+            best, bmu = loop_bmu(w, p, group, node_group)
             if best > sch.gate_mm**2:
                 continue
             row = geodesic[bmu]

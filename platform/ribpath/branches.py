@@ -17,10 +17,32 @@ from __future__ import annotations
 
 import numpy as np
 import open3d as o3d
+from pydantic import Field
 from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
 
+from ribpath.stages import Params
+
 SIDES = {"L": "left", "R": "right"}
+
+
+class PairingParams(Params):
+    """The pairing's parameters, shared by the methods that pair P_us with template branches."""
+
+    branch_eps_mm: float = Field(
+        3.0, gt=0.5, le=20, description="DBSCAN radius splitting P_us into cartilage branches"
+    )
+    min_branch_points: int = Field(30, ge=5, le=100_000, description="smallest branch piece")
+    match_mm: float = Field(
+        8.0, gt=0, le=100, description="a piece joins the aligned template branch this near"
+    )
+    refine_mm: float = Field(
+        6.0,
+        gt=0,
+        le=50,
+        description="pairs of the per-side ICP that fits P_us to the aligned template before "
+        "its pieces are paired with branches",
+    )
 
 
 def pieces(points: np.ndarray, eps_mm: float, min_points: int) -> list[np.ndarray]:
@@ -80,14 +102,11 @@ def observed_branches(
     points: np.ndarray,
     labels: np.ndarray,
     names: dict[int, str],
-    eps_mm: float,
-    min_points: int,
-    gate_mm: float,
-    refine_mm: float,
+    p: PairingParams,
 ) -> dict[str, np.ndarray]:
     """Indices into ``points`` (P_us, labels ``left``/``right`` or branch names) per template
     branch (``template``: aligned points by branch name, ``L2`` ... ``R6``); each side is
-    refined onto the template by ICP (pairs within ``refine_mm``) before it is paired."""
+    refined onto the template by ICP (pairs within ``p.refine_mm``) before it is paired."""
     out: dict[str, np.ndarray] = {}
     for side, side_name in SIDES.items():
         mine = {n: p for n, p in template.items() if n[:1] == side and n[1:].isdigit()}
@@ -98,8 +117,9 @@ def observed_branches(
         if not mine or not len(on_side):
             continue
         near = refine_side(
-            np.asarray(points[on_side], float), np.concatenate(list(mine.values())), refine_mm
+            np.asarray(points[on_side], float), np.concatenate(list(mine.values())), p.refine_mm
         )
-        found = match(mine, pieces(points[on_side], eps_mm, min_points), near, gate_mm)
+        parts = pieces(points[on_side], p.branch_eps_mm, p.min_branch_points)
+        found = match(mine, parts, near, p.match_mm)
         out.update({n: on_side[i] for n, i in found.items()})
     return out

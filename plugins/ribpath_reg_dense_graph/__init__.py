@@ -26,8 +26,8 @@ import numpy as np
 from pydantic import Field, model_validator
 from scipy.spatial import cKDTree
 
-from ribpath import DataError, Method, Params, hookimpl
-from ribpath.branches import observed_branches
+from ribpath import DataError, Method, hookimpl
+from ribpath.branches import PairingParams, observed_branches
 from ribpath.geometry import check_cloud, kabsch
 from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
 
@@ -37,7 +37,7 @@ from .som import Schedule, fit_som, support
 MAX_LOCAL_MM = 80.0  # the farthest a local fit reaches for nodes off its chain
 
 
-class DenseGraphParams(Params):
+class DenseGraphParams(PairingParams):
     nodes: int = Field(245, ge=20, le=2000, description="template graph nodes (about)")
     epochs: int = Field(40, ge=1, le=1000, description="SOM epochs per fit")
     lr_start: float = Field(0.5, gt=0, le=1, description="SOM learning rate, first epoch")
@@ -75,20 +75,6 @@ class DenseGraphParams(Params):
         10.0, gt=0, le=100, description="P_us points this near a node's aligned place support it"
     )
     grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
-    branch_eps_mm: float = Field(
-        3.0, gt=0.5, le=20, description="DBSCAN radius splitting P_us into cartilage branches"
-    )
-    min_branch_points: int = Field(30, ge=5, le=100_000, description="smallest branch piece")
-    match_mm: float = Field(
-        8.0, gt=0, le=100, description="a piece joins the aligned template branch this near"
-    )
-    refine_mm: float = Field(
-        6.0,
-        gt=0,
-        le=50,
-        description="pairs of the per-side ICP that fits P_us to the aligned template before "
-        "its pieces are paired with branches",
-    )
 
     @model_validator(mode="after")
     def _decay(self) -> DenseGraphParams:
@@ -166,10 +152,7 @@ def _us_groups(
         fixed,
         np.asarray(fixed_poly.point_data["label"]),
         label_names(fixed_poly),
-        p.branch_eps_mm,
-        p.min_branch_points,
-        p.match_mm,
-        p.refine_mm,
+        p,
     )
     group = np.full(len(fixed), -1)
     for n, idx in found.items():

@@ -17,30 +17,16 @@ import numpy as np
 from pydantic import Field
 from scipy.interpolate import RBFInterpolator
 
-from ribpath import DataError, Method, Params, hookimpl
-from ribpath.branches import observed_branches
+from ribpath import DataError, Method, hookimpl
+from ribpath.branches import PairingParams, observed_branches
 from ribpath.geometry import check_cloud
 from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
 
 from .keypoints import axis_of, skeleton
 
 
-class KeypointParams(Params):
+class KeypointParams(PairingParams):
     spacing_mm: float = Field(5.0, gt=1, le=50, description="keypoint spacing along a branch")
-    branch_eps_mm: float = Field(
-        3.0, gt=0.5, le=20, description="DBSCAN radius splitting P_us into cartilage branches"
-    )
-    min_branch_points: int = Field(30, ge=5, le=100_000, description="smallest branch piece")
-    match_mm: float = Field(
-        8.0, gt=0, le=100, description="a piece joins the aligned template branch this near"
-    )
-    refine_mm: float = Field(
-        6.0,
-        gt=0,
-        le=50,
-        description="pairs of the per-side ICP that fits P_us to the aligned template before "
-        "its pieces are paired with branches",
-    )
     smoothing: float = Field(
         100.0, ge=0, le=1e6, description="thin-plate spline smoothing (0 interpolates exactly)"
     )
@@ -77,10 +63,7 @@ def run_keypoint_graph(inputs: Mapping[str, Any], p: KeypointParams) -> dict[str
         fixed,
         f_labels,
         f_names,
-        p.branch_eps_mm,
-        p.min_branch_points,
-        p.match_mm,
-        p.refine_mm,
+        p,
     )
     src, dst, used, missed = [], [], {}, []
     for name, pts in template.items():

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ribpath.branches import observed_branches
+from ribpath.branches import PairingParams, observed_branches
 from ribpath.scene import label_names
 from tests.reg.conftest import phantom_pair
 
@@ -27,7 +27,7 @@ def _pairing(shift_mm: float, refine_mm: float) -> tuple[int, int, int]:
     right = np.array([n.startswith("R") for n in true])
     points[right] += shift_mm * step / np.linalg.norm(step)
     sides = np.array([{"L": 1, "R": 2}.get(n[0], 3) for n in true])
-    got = observed_branches(template, points, sides, SIDES, 3.0, 30, 8.0, refine_mm)
+    got = observed_branches(template, points, sides, SIDES, PairingParams(refine_mm=refine_mm))
     wrong = sum(int((true[idx] != n).sum()) for n, idx in got.items())
     return int((true != "sternum").sum()), sum(len(i) for i in got.values()), wrong
 
