@@ -8,8 +8,8 @@ subject's, in the robot frame, partial as a sweep sees it; both resampled to ``-
 fits, local fits, warp of the template, the stored displacement field), then the SOM fits
 alone (the P_ct fit: each point's BMU among its own branch's nodes) against a loop
 implementation of the same algorithm: one sample at a time, its BMU by a loop over the nodes
-and the update by a loop over the nodes, as the published research code
-does, with the same per-epoch schedule and the same closing batch-map steps (loops again).
+and the update by a loop over the nodes, as the published research code does, with the same
+per-epoch schedule and the same closing batch-map steps (loops again).
 """
 
 from __future__ import annotations

@@ -109,7 +109,7 @@ def observed_branches(
     refined onto the template by ICP (pairs within ``p.refine_mm``) before it is paired."""
     out: dict[str, np.ndarray] = {}
     for side, side_name in SIDES.items():
-        mine = {n: p for n, p in template.items() if n[:1] == side and n[1:].isdigit()}
+        mine = {n: pts for n, pts in template.items() if n[:1] == side and n[1:].isdigit()}
         values = [
             v for v, n in names.items() if n == side_name or (n[:1] == side and n[1:].isdigit())
         ]

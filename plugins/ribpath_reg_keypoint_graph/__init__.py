@@ -58,13 +58,7 @@ def run_keypoint_graph(inputs: Mapping[str, Any], p: KeypointParams) -> dict[str
         for v, n in m_names.items()
         if n[1:].isdigit() and (m_labels == v).sum() >= 10
     }
-    paired = observed_branches(
-        template,
-        fixed,
-        f_labels,
-        f_names,
-        p,
-    )
+    paired = observed_branches(template, fixed, f_labels, f_names, p)
     src, dst, used, missed = [], [], {}, []
     for name, pts in template.items():
         if name not in paired:

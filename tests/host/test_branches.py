@@ -4,6 +4,7 @@ patient cloud several millimetres off the alignment still goes to the right cart
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from ribpath.branches import PairingParams, observed_branches
 from ribpath.scene import label_names
@@ -12,10 +13,14 @@ from tests.reg.conftest import phantom_pair
 SIDES = {1: "left", 2: "right", 3: "sternum"}
 
 
-def _pairing(shift_mm: float, refine_mm: float) -> tuple[int, int, int]:
+@pytest.fixture(scope="module")
+def pair() -> dict:
+    return phantom_pair(sides_only=False)
+
+
+def _pairing(pair: dict, shift_mm: float, refine_mm: float) -> tuple[int, int, int]:
     """(cartilage points, points paired, points paired with the wrong branch) when the
     patient's right side sits ``shift_mm`` further towards its next cartilage."""
-    pair = phantom_pair(sides_only=False)
     f, m = pair["fixed"], pair["moving"]
     names = label_names(f)
     true = np.array([names[v] for v in np.asarray(f.point_data["label"])])
@@ -32,9 +37,9 @@ def _pairing(shift_mm: float, refine_mm: float) -> tuple[int, int, int]:
     return int((true != "sternum").sum()), sum(len(i) for i in got.values()), wrong
 
 
-def test_a_side_off_the_alignment_is_still_paired_with_its_own_cartilages() -> None:
-    total, paired, wrong = _pairing(8.0, 6.0)
+def test_a_side_off_the_alignment_is_still_paired_with_its_own_cartilages(pair) -> None:
+    total, paired, wrong = _pairing(pair, 8.0, 6.0)
     assert paired >= 0.95 * total and wrong <= 0.005 * paired, (total, paired, wrong)
     # without the per-side ICP (pairs within 0.01 mm: no motion) the same shift loses points
-    _, unrefined, _ = _pairing(8.0, 0.01)
+    _, unrefined, _ = _pairing(pair, 8.0, 0.01)
     assert unrefined < paired - 300, (unrefined, paired)
