@@ -1,11 +1,11 @@
 """The robot's scan: probe geometry, line scans over the anterior chest, poses and tracking.
 
 The probe is held normal to the skin and moved along lines at constant speed: lateral lines
-across the cartilages of ribs 2-5 (image plane sagittal, so cartilages appear in cross-section)
-and cranio-caudal lines beside the sternum (image plane transverse). Robot poses are sampled at
-100 Hz, images at 30 fps; a frame's recorded pose is the robot pose interpolated at the image
-timestamp (plus an optional temporal offset and tracking noise) times the image-to-probe
-calibration, as a tracked ultrasound system records it.
+along the intercostal spaces of ribs 2-5 (image plane sagittal, so cartilages appear in
+cross-section) and cranio-caudal lines beside the sternum (image plane transverse). Robot poses
+are sampled at 100 Hz, images at 30 fps; a frame's recorded pose is the robot pose interpolated
+at the image timestamp (plus an optional temporal offset and tracking noise) times the
+image-to-probe calibration, as a tracked ultrasound system records it.
 """
 
 from __future__ import annotations
@@ -21,6 +21,9 @@ from ribpath.geometry import interpolate_poses
 from .anatomy import Anatomy
 
 ROBOT_HZ, IMAGE_FPS = 100.0, 30.0
+# a lateral line runs at most this far above the costal arc below it, so that the whole of the
+# arc's cartilage stays in the image (half a 38.4 mm aperture, less the cartilage's half height)
+LOWER_ARC_MM = 14.0
 
 
 @dataclass(frozen=True)
@@ -51,31 +54,64 @@ class Probe:
 
 @dataclass(frozen=True)
 class Line:
-    """One line scan in undeformed body coordinates (x, z); ``plane`` names the image plane."""
+    """One line scan: a polyline of (x, z) points in undeformed body coordinates; ``plane``
+    names the image plane."""
 
-    start: tuple[float, float]
-    end: tuple[float, float]
+    path: tuple[tuple[float, float], ...]
     plane: str  # "sagittal" (aperture along z) or "transverse" (aperture along x)
 
     @property
     def length(self) -> float:
-        return float(np.hypot(self.end[0] - self.start[0], self.end[1] - self.start[1]))
+        return float(np.linalg.norm(np.diff(np.asarray(self.path), axis=0), axis=1).sum())
+
+    def at(self, fractions: np.ndarray) -> np.ndarray:
+        """(x, z) points at fractions of the line's length."""
+        xz = np.asarray(self.path)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xz, axis=0), axis=1))])
+        s = np.asarray(fractions) * arc[-1]
+        return np.column_stack([np.interp(s, arc, xz[:, 0]), np.interp(s, arc, xz[:, 1])])
+
+
+def _costal_arc(anatomy: Anatomy, side: str, k: int) -> np.ndarray:
+    """Front of costal arc k, from the sternum out to its widest point: cartilage, then rib."""
+    arc = np.concatenate(
+        [anatomy.tubes[f"cartilage_{side}{k}"].centre, anatomy.tubes[f"rib_{side}{k}"].centre[::-1]]
+    )
+    return arc[: int(np.argmax(np.abs(arc[:, 0]))) + 1]
+
+
+def _space_z(anatomy: Anatomy, k: int, x: np.ndarray) -> np.ndarray:
+    """Cranio-caudal level of intercostal space k / k + 1 at each lateral x: midway between
+    the two costal arcs, or where the space widens, ``LOWER_ARC_MM`` above the lower one."""
+    z = np.empty_like(x)
+    for side in "LR":
+        arcs = [_costal_arc(anatomy, side, j) for j in (k, k + 1)]
+        here = (x >= 0) == (arcs[0][-1, 0] >= 0)  # the midline goes with one side
+        upper, lower = (np.interp(np.abs(x[here]), np.abs(c[:, 0]), c[:, 2]) for c in arcs)
+        z[here] = np.minimum((upper + lower) / 2, lower + LOWER_ARC_MM)
+    return z
 
 
 def scan_lines(anatomy: Anatomy) -> list[Line]:
-    """Lateral lines across the intercostal levels of cartilages 2-5 and cranio-caudal lines
-    beside the sternum, reaching ribs 1 and 6."""
+    """Lateral lines along the intercostal spaces 2-3, 3-4 and 4-5 and cranio-caudal lines
+    beside the sternum, reaching ribs 1 and 6.
+
+    The lateral lines follow the spaces as they slope down from the sternum, as a sonographer
+    scans between ribs: a straight line at the 4-5 level ends above the lateral ends of
+    cartilage 5, which the path's lowest waypoints depend on.
+    """
     z = anatomy.sternal_z
     reach = max(
         abs(anatomy.tubes[f"cartilage_{s}{k}"].centre[-1, 0]) for s in "LR" for k in (2, 3, 4, 5)
     )
-    x = reach + 25.0
+    x = np.linspace(-(reach + 25.0), reach + 25.0, 121)
     lines = [
-        Line((-x, (z[k] + z[k + 1]) / 2), (x, (z[k] + z[k + 1]) / 2), "sagittal") for k in (2, 3, 4)
+        Line(tuple(zip(x.tolist(), _space_z(anatomy, k, x).tolist(), strict=True)), "sagittal")
+        for k in (2, 3, 4)
     ]
     side = anatomy.sternum_half_width(z[3]) + 28.0
     for sx in (side, -side):
-        lines.append(Line((sx, z[1] + 10.0), (sx, z[6] - 10.0), "transverse"))
+        lines.append(Line(((sx, z[1] + 10.0), (sx, z[6] - 10.0)), "transverse"))
     return lines
 
 
@@ -134,9 +170,7 @@ def acquire(
         rt = np.arange(0.0, duration + 1.5 / ROBOT_HZ, 1.0 / ROBOT_HZ)
         # the skin is found every 0.5 mm along the line; robot poses interpolate between
         knots = np.linspace(0, 1, max(2, int(line.length / 0.5) + 1))
-        xz = np.asarray(line.start) + knots[:, None] * (
-            np.asarray(line.end) - np.asarray(line.start)
-        )
+        xz = line.at(knots)
         skin, rot = _skin_frames(anatomy, xz, line.plane)
         at_knots = np.tile(np.eye(4), (len(knots), 1, 1))
         at_knots[:, :3, :3] = rot
