@@ -21,9 +21,10 @@ from ribpath.geometry import interpolate_poses
 from .anatomy import Anatomy
 
 ROBOT_HZ, IMAGE_FPS = 100.0, 30.0
-# a lateral line runs at most this far above the costal arc below it, so that the whole of the
-# arc's cartilage stays in the image (half a 38.4 mm aperture, less the cartilage's half height)
-LOWER_ARC_MM = 14.0
+# a lateral line runs at most this far above the costal arc below it: where the space widens
+# laterally, a line midway would image the rib above with the cartilage below, and a frame
+# showing both is a transition frame, which P_us leaves out
+LOWER_ARC_MM = 8.0
 
 
 @dataclass(frozen=True)
