@@ -78,22 +78,26 @@ def match(
 
 
 def refine_side(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.ndarray:
-    """``points`` moved by the rigid ICP (open3d, point to point, pairs within ``max_mm``)
-    that fits them onto ``template``; unmoved when either holds too few points."""
+    """``points`` moved by the rigid ICP (open3d, point to point) that fits them onto
+    ``template``: pairs within twice ``max_mm`` first, then within ``max_mm``, so a side the
+    coarse alignment left rotated towards the next cartilage level is caught and then fitted
+    closely; unmoved when either holds too few points."""
     if len(points) < 20 or len(template) < 20:
         return points
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template))
     reg = o3d.pipelines.registration
-    fit = reg.registration_icp(
-        cloud,
-        target,
-        max_mm,
-        np.eye(4),
-        reg.TransformationEstimationPointToPoint(),
-        reg.ICPConvergenceCriteria(max_iteration=50),
-    )
-    m = np.asarray(fit.transformation)
+    m = np.eye(4)
+    for gate in (2 * max_mm, max_mm):
+        fit = reg.registration_icp(
+            cloud,
+            target,
+            gate,
+            m,
+            reg.TransformationEstimationPointToPoint(),
+            reg.ICPConvergenceCriteria(max_iteration=50),
+        )
+        m = np.asarray(fit.transformation)
     return points @ m[:3, :3].T + m[:3, 3]
 
 
