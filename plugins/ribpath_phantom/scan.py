@@ -21,10 +21,11 @@ from ribpath.geometry import interpolate_poses
 from .anatomy import Anatomy
 
 ROBOT_HZ, IMAGE_FPS = 100.0, 30.0
-# a lateral line runs at most this far above the costal arc below it: where the space widens
-# laterally, a line midway would image the rib above with the cartilage below, and a frame
-# showing both is a transition frame, which P_us leaves out
-LOWER_ARC_MM = 8.0
+# the outer lateral lines (2-3, 4-5) are the only ones to image cartilages 2 and 5: each runs
+# at most this far from that arc, so the whole cartilage is in view and, where the space widens
+# laterally, the rib on its other side is out of it (a frame showing a rib with a cartilage is a
+# transition frame, which P_us leaves out)
+OUTER_ARC_MM = 8.0
 
 
 @dataclass(frozen=True)
@@ -81,15 +82,21 @@ def _costal_arc(anatomy: Anatomy, side: str, k: int) -> np.ndarray:
     return arc[: int(np.argmax(np.abs(arc[:, 0]))) + 1]
 
 
-def _space_z(anatomy: Anatomy, k: int, x: np.ndarray) -> np.ndarray:
+def _space_z(anatomy: Anatomy, k: int, x: np.ndarray, hold: str = "") -> np.ndarray:
     """Cranio-caudal level of intercostal space k / k + 1 at each lateral x: midway between
-    the two costal arcs, or where the space widens, ``LOWER_ARC_MM`` above the lower one."""
+    the two costal arcs, but at most ``OUTER_ARC_MM`` from the ``hold`` ("upper" or "lower")
+    one."""
     z = np.empty_like(x)
     for side in "LR":
         arcs = [_costal_arc(anatomy, side, j) for j in (k, k + 1)]
         here = (x >= 0) == (arcs[0][-1, 0] >= 0)  # the midline goes with one side
         upper, lower = (np.interp(np.abs(x[here]), np.abs(c[:, 0]), c[:, 2]) for c in arcs)
-        z[here] = np.minimum((upper + lower) / 2, lower + LOWER_ARC_MM)
+        mid = (upper + lower) / 2
+        if hold == "upper":
+            mid = np.maximum(mid, upper - OUTER_ARC_MM)
+        elif hold == "lower":
+            mid = np.minimum(mid, lower + OUTER_ARC_MM)
+        z[here] = mid
     return z
 
 
@@ -107,8 +114,10 @@ def scan_lines(anatomy: Anatomy) -> list[Line]:
     )
     x = np.linspace(-(reach + 25.0), reach + 25.0, 121)
     lines = [
-        Line(tuple(zip(x.tolist(), _space_z(anatomy, k, x).tolist(), strict=True)), "sagittal")
-        for k in (2, 3, 4)
+        Line(
+            tuple(zip(x.tolist(), _space_z(anatomy, k, x, hold).tolist(), strict=True)), "sagittal"
+        )
+        for k, hold in ((2, "upper"), (3, ""), (4, "lower"))
     ]
     side = anatomy.sternum_half_width(z[3]) + 28.0
     for sx in (side, -side):

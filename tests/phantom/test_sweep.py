@@ -10,7 +10,7 @@ from ribpath.registry import Registry
 from ribpath.scene import Scene
 from ribpath_phantom import make_anatomy
 from ribpath_phantom.bmode import CLASSES
-from ribpath_phantom.scan import Probe
+from ribpath_phantom.scan import Probe, scan_lines
 
 PAPER = {"cartilage": 1042, "rib": 280, "sternum": 191, "transition": 574, "background": 107}
 SEED = 21
@@ -157,3 +157,20 @@ def test_tracking_noise_and_temporal_offset_change_only_the_recorded_poses():
         late.image_to_reference[1:-4, :3, 3] - clean.image_to_reference[1:-4, :3, 3], axis=1
     )
     assert np.median(lag) == pytest.approx(0.01 * speed, rel=0.15)
+
+
+@pytest.mark.parametrize("seed", [SEED, 351, 451])
+def test_lateral_lines_image_cartilages_2_to_5_to_their_lateral_ends(seed):
+    anatomy = make_anatomy(seed)
+    lateral = [line for line in scan_lines(anatomy) if line.plane == "sagittal"]
+    half_view = Probe().aperture_mm / 2 - anatomy.subject.cartilage_height_mm / 2
+    for name, tube in anatomy.tubes.items():
+        if not name.startswith("cartilage_") or int(name[-1]) not in (2, 3, 4, 5):
+            continue
+        x, z = tube.centre[:, 0], tube.centre[:, 2]
+        gaps = []
+        for line in lateral:
+            xz = line.at(np.linspace(0, 1, 2000))
+            order = np.argsort(xz[:, 0])
+            gaps.append(np.abs(z - np.interp(x, xz[order, 0], xz[order, 1])))
+        assert np.all(np.min(gaps, axis=0) < half_view), name
