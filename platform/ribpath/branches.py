@@ -21,6 +21,7 @@ from pydantic import Field
 from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
 
+from ribpath.geometry import nearest_distances
 from ribpath.stages import Params
 
 SIDES = {"L": "left", "R": "right"}
@@ -77,13 +78,14 @@ def match(
     return {name: np.concatenate(p) for name, p in out.items()}
 
 
-def refine_side(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.ndarray:
-    """``points`` moved by the rigid ICP (open3d, point to point) that fits them onto
-    ``template``: pairs within twice ``max_mm`` first, then within ``max_mm``, so a side the
-    coarse alignment left rotated towards the next cartilage level is caught and then fitted
-    closely; unmoved when either holds too few points."""
-    if len(points) < 20 or len(template) < 20:
-        return points
+# a side moved a cartilage level must beat it unmoved by this share of paired points: sides a
+# level apart overlap on three of four cartilages, so only a clear gain counts
+LEVEL_GAIN = 0.05
+
+
+def _icp(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.ndarray:
+    """Rigid ICP (open3d, point to point) of ``points`` onto ``template``: pairs within twice
+    ``max_mm`` first, then within ``max_mm``."""
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template))
     reg = o3d.pipelines.registration
@@ -99,6 +101,36 @@ def refine_side(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.n
         )
         m = np.asarray(fit.transformation)
     return points @ m[:3, :3].T + m[:3, 3]
+
+
+def _paired_share(a: np.ndarray, b: np.ndarray, max_mm: float) -> float:
+    """Mean of the shares of ``a`` near ``b`` and of ``b`` near ``a``."""
+    near_b = nearest_distances(a, b) < max_mm
+    near_a = nearest_distances(b, a) < max_mm
+    return float((near_b.mean() + near_a.mean()) / 2)
+
+
+def refine_side(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.ndarray:
+    """``points`` (one side of P_us) fitted onto ``template`` (that side of the aligned
+    template) by rigid ICP, coarse to fine, so a side the coarse alignment left turned is
+    caught and then fitted closely. The coarse alignment can also leave a side a whole
+    cartilage level off, where ICP stays: the fit is also started a level up and a level down
+    (a third of the side's cranio-caudal span, its second principal axis) and a start wins
+    when its points and the template's pair clearly better (``LEVEL_GAIN``). Unmoved when
+    either holds too few points."""
+    if len(points) < 20 or len(template) < 20:
+        return points
+    centre = template.mean(0)
+    axis = np.linalg.svd(template - centre, full_matrices=False)[2][1]
+    level = np.ptp((template - centre) @ axis) / 3
+    best = _icp(points, template, max_mm)
+    best_share = _paired_share(best, template, max_mm)
+    for shift in (-level, level):
+        moved = _icp(points + shift * axis, template, max_mm)
+        share = _paired_share(moved, template, max_mm)
+        if share > best_share + LEVEL_GAIN:
+            best, best_share = moved, share
+    return best
 
 
 def observed_branches(
