@@ -5,7 +5,8 @@ P_us knows only left, right (and the compounded sternum); the template knows eve
 Each side of P_us is first fitted to that side of the aligned template by a rigid ICP (open3d)
 whose pairs reach at most a few millimetres: the coarse alignment is one rigid motion for the
 whole chest, so one side can sit several millimetres off, enough to hand the sternal end of
-cartilage 6 (which touches 5 there, so one DBSCAN piece holds both) to cartilage 5.
+cartilage 6 (which touches 5 there, so one DBSCAN piece holds both) to cartilage 5, or even a
+whole cartilage level off, which ICP started a level up or down corrects.
 Then each side is split into connected pieces (DBSCAN); a piece goes to the aligned template
 branch its points lie nearest to, or, when partial volume or noise fused it across two
 branches (a third or more of its points nearer another), is split between them by nearest
