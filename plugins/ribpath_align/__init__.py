@@ -1,14 +1,17 @@
 """Coarse rigid alignment of the template cloud onto the patient cloud: ``alignment.sternum-pca``.
 
 Both clouds get a PCA frame (cartilages 2-5 and the sternum beside them: widest left-right,
-then cranio-caudal, thinnest antero-posterior). The four proper rotations that map one frame
-onto the other (the signs of the axes are ambiguous) are each refined by a short rigid ICP of
+then cranio-caudal, thinnest antero-posterior). The proper rotations that map one frame onto
+the other are the hypotheses: the signs of the axes are ambiguous, and so is the order of the
+first two, since a chest's cartilages span about as much left-right as cranio-caudally and a
+sweep's partial view can swap them (eight in all). Each is refined by a short rigid ICP of
 the patient cloud onto the template (what a sweep saw is a part of the template, so every
 observed point has a partner, not the reverse) and scored by the fraction of moved points with
 a partner within ``gate_mm``, less a penalty when labels both clouds carry (sternum, L2..R5,
 left, right) land away from their namesakes; with three or more shared labels a fit of their
-centroids is a fifth hypothesis. The best hypothesis wins; every registration method starts
-from it, so the patient may lie at any pose under the robot.
+centroids is one more hypothesis. The best is started again half a level off in the chest's
+plane (ICP can settle a whole cartilage level off), and the best of all wins; every
+registration method starts from it, so the patient may lie at any pose under the robot.
 """
 
 from __future__ import annotations
@@ -36,6 +39,13 @@ class AlignParams(Params):
         "e.g. 1 and 6, a sweep sees only in part)",
     )
     icp_iterations: int = Field(40, ge=0, le=500, description="ICP refinement per hypothesis")
+    shift_mm: float = Field(
+        15.0,
+        ge=0,
+        le=100,
+        description="the best hypothesis is also started this far off in the chest's plane "
+        "(eight starts; 0: none), about half a cartilage level",
+    )
     max_points: int = Field(4000, ge=100, le=100_000, description="points per cloud used")
 
 
@@ -80,6 +90,18 @@ def _thin(points: np.ndarray, count: int) -> np.ndarray:
     return points[::step]
 
 
+def _frame_maps() -> list[np.ndarray]:
+    """The proper signed permutations that keep the thinnest (third) axis third: every way
+    one PCA frame can map onto another whose first two axes may have swapped."""
+    maps = []
+    for order in ((0, 1, 2), (1, 0, 2)):
+        for signs in np.array(np.meshgrid([1, -1], [1, -1], [1, -1])).T.reshape(-1, 3):
+            m = np.diag(signs.astype(float))[list(order)]
+            if np.linalg.det(m) > 0:
+                maps.append(m)
+    return maps
+
+
 def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     """The rigid transform that lands the template cloud on the patient cloud."""
     moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
@@ -94,8 +116,8 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     pa = np.array([ga[k] for k in shared]).reshape(-1, 3)
     pb = np.array([gb[k] for k in shared]).reshape(-1, 3)
     starts = []
-    for signs in ([1, 1, 1], [-1, -1, 1], [-1, 1, -1], [1, -1, -1]):
-        r = axes_b.T @ np.diag(signs) @ axes_a
+    for frame in _frame_maps():
+        r = axes_b.T @ frame @ axes_a
         start = np.eye(4)
         start[:3, :3], start[:3, 3] = r, cb - r @ ca
         starts.append(start)
@@ -103,8 +125,10 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
         starts.append(kabsch(pa, pb))
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a))
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(b))
-    best, scores = None, []
-    for start in starts:
+
+    def refine(start: np.ndarray) -> tuple[float, np.ndarray]:
+        """The hypothesis refined by ICP, and its score."""
+        m = start
         if p.icp_iterations:  # every observed point looks for its template partner
             fit = reg.registration_icp(
                 target,
@@ -115,23 +139,34 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
                 reg.ICPConvergenceCriteria(max_iteration=p.icp_iterations),
             )
             m = np.linalg.inv(np.asarray(fit.transformation))
-        else:
-            m = start
         moved = a @ m[:3, :3].T + m[:3, 3]
         score = float((nearest_distances(moved, b) < p.gate_mm).mean())
         if shared:  # labels must land on their namesakes: 10 mm apart costs 0.2
             gap = np.linalg.norm(pa @ m[:3, :3].T + m[:3, 3] - pb, axis=1).mean()
             score -= gap / 50.0
-        scores.append(score)
-        if best is None or score > best[0]:
-            best = (score, m)
+        return score, m
+
+    fits = [refine(start) for start in starts]
+    best = max(fits, key=lambda f: f[0])
+    # the winning orientation, shifted in the chest's plane: a cartilage cloud repeats every
+    # level, so ICP started half a level off can settle one level off
+    shifted = []
+    if p.shift_mm:
+        origin = starts[fits.index(best)]
+        for du, dv in ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)):
+            start = origin.copy()
+            start[:3, 3] += p.shift_mm * (du * axes_b[0] + dv * axes_b[1])
+            shifted.append(refine(start))
+    runner_up = sorted(f[0] for f in fits)[-2]
+    best = max([best, *shifted], key=lambda f: f[0])
     transform = LinearTransform(best[1])
     return {
         "transform": transform,
         "diagnostics": {
             "score": best[0],
-            "hypotheses": len(scores),
-            "runner_up_margin": float(best[0] - sorted(scores)[-2]),
+            "hypotheses": len(fits),
+            "shifted_starts": len(shifted),
+            "runner_up_margin": float(best[0] - runner_up),
             "shared_labels": len(shared),
         },
     }

@@ -9,6 +9,7 @@ import pyvista as pv
 from ribpath.errors import MethodError
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
+from ribpath.scene import label_names, labelled_points
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +42,31 @@ def test_any_yaw_and_tilt_is_found(registry, labelled):
         wp_p = patient.get("gt_waypoints").data.positions
         errors.append(np.linalg.norm(out["transform"].apply(wp_t) - wp_p, axis=1).mean())
     assert max(errors) < 20.0, errors
+
+
+def test_a_sweep_that_saw_the_sternal_part_of_each_cartilage_is_aligned(registry):
+    """A partial cloud can be wider than tall where the template is taller than wide (its
+    first two principal axes swap), and ICP can settle a cartilage level off: neither may
+    leave the template a level or a quarter turn away."""
+    template = run_source(registry, "phantom.template", {"seed": 40, "spacing_mm": 4.0})
+    moving = template.get("gt_cartilage_surface").data
+    wp_t = template.get("gt_waypoints").data.positions
+    errors = []
+    for seed in range(41, 47):
+        patient = run_source(
+            registry, "phantom.patient", {"seed": seed, "frames": 0, "yaw_deg": 180.0}
+        )
+        surface = patient.get("gt_cartilage_surface").data
+        keep = np.asarray(surface.point_data["fraction"]) < 0.6
+        names = label_names(surface)
+        sides = [{"L": 1, "R": 2}.get(names[v][0], 3) for v in surface.point_data["label"][keep]]
+        fixed = labelled_points(
+            np.asarray(surface.points)[keep], np.array(sides), {1: "left", 2: "right", 3: "sternum"}
+        )
+        out = _align(registry, moving, fixed)
+        wp_p = patient.get("gt_waypoints").data.positions
+        errors.append(np.linalg.norm(out["transform"].apply(wp_t) - wp_p, axis=1).mean())
+    assert max(errors) < 10.0, errors
 
 
 def test_tiny_or_broken_clouds_are_refused(registry):
