@@ -3,10 +3,11 @@
 The cohort comes from the installed ``source`` methods (the phantom): template ``k`` has seed
 ``100 * S + k`` and patient ``k`` seed ``100 * S + 50 + k`` for ``--seed S``. Each template is
 prepared once (CT extraction, path planning), each patient once per segmentation method
-(segmentation, compounding); each pair then runs alignment, registration, transfer and
-evaluation with the default pipeline's methods. Pairs run in this process (``local``) or on
-dask.distributed (a ``LocalCluster``, or ``--scheduler ADDRESS``); every random choice is
-seeded, so both give the same numbers (only the measured ``seconds*`` keys differ).
+(segmentation, compounding) and each pair aligned once; then every method's registration,
+transfer and evaluation runs on each pair with the default pipeline's methods. Pairs run in
+this process (``local``) or on dask.distributed (a ``LocalCluster``, or ``--scheduler
+ADDRESS``); every random choice is seeded, so both give the same numbers (only the measured
+``seconds*`` keys differ).
 """
 
 from __future__ import annotations
@@ -123,16 +124,35 @@ def prepare_patient(c: Cohort, seed: int, segmentation: str) -> dict[str, Any]:
     return {"name": f"patient-{seed}-{segmentation}", "nodes": nodes, "steps": steps}
 
 
+def align_pair(c: Cohort, template: dict, patient: dict) -> dict[str, Any]:
+    """The coarse alignment of one pair, which every method's row of that pair starts from
+    (computed once, not once per method); its error, if it fails."""
+    scene = Scene([*template["nodes"], *patient["nodes"]])
+    try:
+        steps = _run(c, scene, PAIR_STAGES[:1], {})
+    except RibpathError as exc:
+        return {"error": str(exc)}
+    return {"node": scene.get("alignment"), "step": steps[0]}
+
+
 def run_pair(
-    c: Cohort, template: dict, patient: dict, method: str, names: tuple[int, int, str]
+    c: Cohort,
+    template: dict,
+    patient: dict,
+    aligned: dict,
+    method: str,
+    names: tuple[int, int, str],
 ) -> dict[str, Any]:
-    """One template/patient pair registered by ``method`` (``ALIGNMENT_ONLY``: the coarse
-    alignment stands in for the registration), scored against the truth. A method that fails
-    on the pair gives a row with its error, not a lost cohort."""
+    """One template/patient pair, coarsely aligned (``aligned``, from ``align_pair``),
+    registered by ``method`` (``ALIGNMENT_ONLY``: the alignment stands in for the
+    registration) and scored against the truth. A method that fails on the pair gives a row
+    with its error, not a lost cohort."""
     t_seed, p_seed, segmentation = names
     row = {"template": t_seed, "patient": p_seed, "segmentation": segmentation, "method": method}
+    if "error" in aligned:
+        return {**row, "error": aligned["error"], "per_waypoint_mm": []}
     try:
-        return {**row, **_score_pair(c, template, patient, method)}
+        return {**row, **_score_pair(c, template, patient, aligned, method)}
     except RibpathError as exc:
         return {**row, "error": str(exc), "per_waypoint_mm": []}
 
@@ -149,15 +169,16 @@ def transfer_with(
     return {s["stage"]: s for s in _run(c, scene, PAIR_STAGES[2:], {})}
 
 
-def _score_pair(c: Cohort, template: dict, patient: dict, method: str) -> dict[str, Any]:
-    scene = Scene([*template["nodes"], *patient["nodes"]])
+def _score_pair(
+    c: Cohort, template: dict, patient: dict, aligned: dict, method: str
+) -> dict[str, Any]:
+    node = aligned["node"]
+    scene = Scene([*template["nodes"], *patient["nodes"], node])
     if method == ALIGNMENT_ONLY:
-        steps = {s["stage"]: s for s in _run(c, scene, ("alignment",), {})}
-        aligned = scene.get("alignment")
-        steps |= transfer_with(c, scene, aligned.data, dict(aligned.meta))
-        steps["registration"] = {**steps["alignment"], "stage": "registration"}
+        steps = transfer_with(c, scene, node.data, dict(node.meta))
+        steps["registration"] = {**aligned["step"], "stage": "registration"}
     else:
-        steps = {s["stage"]: s for s in _run(c, scene, PAIR_STAGES, {"registration": method})}
+        steps = {s["stage"]: s for s in _run(c, scene, PAIR_STAGES[1:], {"registration": method})}
     table = scene.get("evaluation").data
     err = table.get("path_error_mm") or {}
     return {
@@ -180,8 +201,8 @@ Submit = Callable[..., Any]
 
 def tasks(c: Cohort) -> int:
     """How many tasks a cohort runs (for progress)."""
-    pairs = len(c.templates) * len(c.patients) * len(c.methods) * len(c.segmentations)
-    return len(c.templates) + len(c.patients) * len(c.segmentations) + pairs
+    pairs = len(c.templates) * len(c.patients) * len(c.segmentations)
+    return len(c.templates) + len(c.patients) * len(c.segmentations) + pairs * (1 + len(c.methods))
 
 
 def _execute(c: Cohort, submit: Submit, gather: Callable[[list], list]) -> dict[str, Any]:
@@ -195,10 +216,10 @@ def _execute(c: Cohort, submit: Submit, gather: Callable[[list], list]) -> dict[
     for s in c.segmentations:
         for t in c.templates:
             for p in c.patients:
+                pair = (templates[t], patients[(p, s)])
+                aligned = submit(align_pair, c, *pair)
                 for m in c.methods:
-                    futures.append(
-                        submit(run_pair, c, templates[t], patients[(p, s)], m, (t, p, s))
-                    )
+                    futures.append(submit(run_pair, c, *pair, aligned, m, (t, p, s)))
     pairs = gather(futures)
     prepared = gather(list(templates.values()) + list(patients.values()))
     return {"pairs": pairs, "prepared": prepared}
