@@ -25,8 +25,9 @@ def _align(registry, moving, fixed):
     return out
 
 
-@pytest.mark.parametrize("labelled", [True, False])
-def test_any_yaw_and_tilt_is_found(registry, labelled):
+def _errors(registry, observed) -> list[float]:
+    """Mean waypoint error after alignment of one template onto six patients at any yaw, each
+    seen as ``observed(true cartilage surface)``."""
     template = run_source(registry, "phantom.template", {"seed": 40, "spacing_mm": 4.0})
     moving = template.get("gt_cartilage_surface").data
     wp_t = template.get("gt_waypoints").data.positions
@@ -35,37 +36,33 @@ def test_any_yaw_and_tilt_is_found(registry, labelled):
         patient = run_source(
             registry, "phantom.patient", {"seed": seed, "frames": 0, "yaw_deg": 180.0}
         )
-        fixed = patient.get("gt_cartilage_surface").data
-        if not labelled:
-            fixed = pv.PolyData(np.asarray(fixed.points))
-        out = _align(registry, moving, fixed)
+        out = _align(registry, moving, observed(patient.get("gt_cartilage_surface").data))
         wp_p = patient.get("gt_waypoints").data.positions
         errors.append(np.linalg.norm(out["transform"].apply(wp_t) - wp_p, axis=1).mean())
+    return errors
+
+
+@pytest.mark.parametrize("labelled", [True, False])
+def test_any_yaw_and_tilt_is_found(registry, labelled):
+    errors = _errors(registry, lambda s: s if labelled else pv.PolyData(np.asarray(s.points)))
     assert max(errors) < 20.0, errors
+
+
+def _sternal_part(surface: pv.PolyData) -> pv.PolyData:
+    """The sternal 60 % of each cartilage, labelled by side as a compounded cloud is."""
+    keep = np.asarray(surface.point_data["fraction"]) < 0.6
+    names = label_names(surface)
+    sides = [{"L": 1, "R": 2}.get(names[v][0], 3) for v in surface.point_data["label"][keep]]
+    return labelled_points(
+        np.asarray(surface.points)[keep], np.array(sides), {1: "left", 2: "right", 3: "sternum"}
+    )
 
 
 def test_a_sweep_that_saw_the_sternal_part_of_each_cartilage_is_aligned(registry):
     """A partial cloud can be wider than tall where the template is taller than wide (its
     first two principal axes swap), and ICP can settle a cartilage level off: neither may
     leave the template a level or a quarter turn away."""
-    template = run_source(registry, "phantom.template", {"seed": 40, "spacing_mm": 4.0})
-    moving = template.get("gt_cartilage_surface").data
-    wp_t = template.get("gt_waypoints").data.positions
-    errors = []
-    for seed in range(41, 47):
-        patient = run_source(
-            registry, "phantom.patient", {"seed": seed, "frames": 0, "yaw_deg": 180.0}
-        )
-        surface = patient.get("gt_cartilage_surface").data
-        keep = np.asarray(surface.point_data["fraction"]) < 0.6
-        names = label_names(surface)
-        sides = [{"L": 1, "R": 2}.get(names[v][0], 3) for v in surface.point_data["label"][keep]]
-        fixed = labelled_points(
-            np.asarray(surface.points)[keep], np.array(sides), {1: "left", 2: "right", 3: "sternum"}
-        )
-        out = _align(registry, moving, fixed)
-        wp_p = patient.get("gt_waypoints").data.positions
-        errors.append(np.linalg.norm(out["transform"].apply(wp_t) - wp_p, axis=1).mean())
+    errors = _errors(registry, _sternal_part)
     assert max(errors) < 10.0, errors
 
 
