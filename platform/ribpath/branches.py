@@ -84,10 +84,17 @@ def match(
 LEVEL_GAIN = 0.05
 
 
+# the per-side ICP fits one rigid motion: every k-th point of a larger side gives the same
+# motion, at a fraction of the time on dense clouds
+ICP_POINTS = 2000
+
+
 def _icp(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.ndarray:
-    """Rigid ICP (open3d, point to point) of ``points`` onto ``template``: pairs within twice
-    ``max_mm`` first, then within ``max_mm``."""
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    """Rigid ICP (open3d, point to point) of ``points`` (at most ``ICP_POINTS`` of them, evenly
+    picked) onto ``template``: pairs within twice ``max_mm`` first, then within ``max_mm``;
+    all of ``points`` moved."""
+    step = max(1, len(points) // ICP_POINTS)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[::step]))
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template))
     reg = o3d.pipelines.registration
     m = np.eye(4)
