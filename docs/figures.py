@@ -7,6 +7,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from ribpath.render import views
 from ribpath.scene import Scene
 
@@ -37,6 +39,34 @@ def register_face() -> None:
         nodes = [scene.get("fixed"), scene.get("registered_points")]
         png = views.render_3d(nodes, title="registration.icp: face-x moved onto face-y")
         (HERE / "images" / "report-3d-view.png").write_bytes(png)
+
+
+def demo() -> None:
+    """`ribpath demo`'s P_us and transferred path (safe / unsafe), brought back into the
+    template's frame by the coarse alignment's inverse so the view is anterior."""
+    import dataclasses
+    import json
+
+    from ribpath.scene import Node
+    from ribpath.scene import Path as WaypointPath
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "demo"
+        subprocess.run([sys.executable, "-m", "ribpath.cli", "demo", "-o", str(out)], check=True)
+        scene = Scene.load(out / "scene")
+        error = json.loads((out / "scene" / "evaluation.json").read_text())["path_error_mm"]
+    back = scene.get("alignment").data.inverse()
+    cloud = scene.get("us_points").data.copy()
+    cloud.points = back.apply(np.asarray(cloud.points))
+    path = WaypointPath(
+        [
+            dataclasses.replace(w, position=back.apply(w.position[None])[0])
+            for w in scene.get("patient_waypoints").data.waypoints
+        ]
+    )
+    nodes = [Node("P_us", "points", cloud, "template"), Node("path", "path", path, "template")]
+    title = f"ribpath demo: P_us and the transferred path (mean error {error['mean']:.2f} mm)"
+    (HERE / "images" / "demo-path.png").write_bytes(views.render_3d(nodes, title=title))
 
 
 def phantom() -> None:
@@ -295,6 +325,7 @@ def dense_graph() -> None:
 
 FIGURES = {
     "face": register_face,
+    "demo": demo,
     "phantom": phantom,
     "simulator": simulator,
     "usseg": usseg,
