@@ -22,7 +22,7 @@ from pydantic import Field
 from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
 
-from ribpath.geometry import nearest_distances
+from ribpath.geometry import nearest_distances, pca_frame
 from ribpath.stages import Params
 
 SIDES = {"L": "left", "R": "right"}
@@ -124,16 +124,18 @@ def refine_side(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.n
     caught and then fitted closely. The coarse alignment can also leave a side a whole
     cartilage level off, where ICP stays: the fit is also started a level up and a level down
     (a third of the side's cranio-caudal span, its second principal axis) and a start wins
-    when its points and the template's pair clearly better (``LEVEL_GAIN``). Unmoved when
-    either holds too few points."""
+    when its points and the template's pair clearly better (``LEVEL_GAIN``; not tried when the
+    unshifted fit pairs so well that none could). Unmoved when either holds too few points."""
     if len(points) < 20 or len(template) < 20:
         return points
-    centre = template.mean(0)
-    axis = np.linalg.svd(template - centre, full_matrices=False)[2][1]
+    centre, axes, _ = pca_frame(template)
+    axis = axes[1]
     level = np.ptp((template - centre) @ axis) / 3
     best = _icp(points, template, max_mm)
     best_share = _paired_share(best, template, max_mm)
     for shift in (-level, level):
+        if best_share + LEVEL_GAIN >= 1.0:  # no start can pair clearly better
+            break
         moved = _icp(points + shift * axis, template, max_mm)
         share = _paired_share(moved, template, max_mm)
         if share > best_share + LEVEL_GAIN:
