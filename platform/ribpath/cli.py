@@ -91,11 +91,16 @@ def cmd_run(args: argparse.Namespace, registry: Registry) -> int:
 
     swaps = {
         k: v
-        for k, v in (("registration", args.registration), ("us_segmentation", args.segmentation))
+        for k, v in (
+            ("registration", args.registration),
+            ("us_segmentation", args.segmentation),
+            ("ct_extraction", args.ct),
+        )
         if v
     }
     scene = Scene()
-    import_scene(scene, load_template(args.template), prefix_ground_truth="template_")
+    template = load_template(args.template, args.template_labels, args.series)
+    import_scene(scene, template, prefix_ground_truth="template_")
     if args.patient:
         import_scene(scene, load_patient(args.patient))
     config = apply_overrides(load_pipeline(args.pipeline), args.set, swaps)
@@ -281,6 +286,14 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
     p.add_argument("--pipeline", help="pipeline TOML (default: the shipped one)")
     p.add_argument("--registration", help="registration method id")
     p.add_argument("--segmentation", help="us_segmentation method id")
+    p.add_argument("--ct", help="ct_extraction method id (e.g. ct.labelmap)")
+    p.add_argument(
+        "--template-labels",
+        metavar="LABELMAP",
+        help="label map of the template CT: TotalSegmentator's multi-label NIfTI or its folder "
+        "of masks, or a Slicer .seg.nrrd (used by ct.labelmap)",
+    )
+    p.add_argument("--series", metavar="UID", help="DICOM series of the template to read")
     p.add_argument("--until", help="stop after this stage")
     p.add_argument("--set", action="append", default=[], metavar="STEP.PARAM=VALUE")
     p.add_argument("--json", metavar="FILE", help="write a summary JSON")

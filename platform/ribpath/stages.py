@@ -219,6 +219,7 @@ STAGES: dict[str, Stage] = {
             CtExtractionMethod,
             {
                 "ct": Port("ct", "image", "template"),
+                "segmentation": Port("ct_segmentation", "labelmap", "template", optional=True),
                 "gt_labels": Port("template_gt_labels", "labelmap", "template", optional=True),
                 "gt_cartilage_surface": Port(
                     "template_gt_cartilage_surface", "points", "template", optional=True

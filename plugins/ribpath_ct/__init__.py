@@ -14,9 +14,10 @@ from typing import Any
 
 from pydantic import Field, model_validator
 
-from ribpath import Method, Params, hookimpl
+from ribpath import DataError, Method, Params, hookimpl
 
 from .extract import extract
+from .labelmap import extract_labelmap
 
 
 class CtParams(Params):
@@ -47,8 +48,32 @@ class CtParams(Params):
     neighbours: bool = Field(
         True, description="also cartilages 1 and 6 (L1, L6, R1, R6), which a sweep images too"
     )
+    bone_low_hu: float = Field(
+        150.0,
+        ge=50,
+        le=1000,
+        description="bone grows from bone_hu into voxels above this (hysteresis; HU): a thin "
+        "rib's partial-volume rim stays bone",
+    )
     min_bone_ml: float = Field(
-        2.0, ge=0, le=100, description="bone components smaller than this are noise (ml)"
+        0.3, ge=0, le=100, description="bone components smaller than this are noise (ml)"
+    )
+    max_radius_mm: float = Field(
+        8.0,
+        gt=0,
+        le=50,
+        description="cartilage is thinner than this radius: window voxels a ball this size "
+        "fits into (liver, heart, spleen) are excluded (mm)",
+    )
+    max_depth_mm: float = Field(
+        50.0, gt=0, le=300, description="cartilage lies at most this far under the skin (mm)"
+    )
+    lowest_rib: int = Field(
+        12,
+        ge=1,
+        le=12,
+        description="with no sternum in view, the lowest rib in view is taken as this one and "
+        "the ribs above counted from it",
     )
 
     @model_validator(mode="after")
@@ -57,7 +82,49 @@ class CtParams(Params):
             raise ValueError("cartilage_low_hu must be below cartilage_high_hu")
         if self.cartilage_high_hu >= self.bone_hu + 100:
             raise ValueError("cartilage_high_hu must not reach far into bone (bone_hu)")
+        if self.bone_low_hu > self.bone_hu:
+            raise ValueError("bone_low_hu must not be above bone_hu")
         return self
+
+
+class LabelmapParams(Params):
+    working_mm: float = Field(
+        1.0, ge=0.5, le=3.0, description="isotropic working spacing the labels are resampled to"
+    )
+    contact_mm: float = Field(
+        3.0, gt=0, le=20, description="cartilage this near a rib starts that rib's branch (mm)"
+    )
+    reach_mm: float = Field(
+        15.0,
+        ge=0,
+        le=100,
+        description="a cartilage piece touching no rib joins the nearest rib within this (mm)",
+    )
+    min_branch_mm3: float = Field(
+        150.0, ge=0, le=1e5, description="smaller branches are kept as cartilage_other (mm3)"
+    )
+    point_spacing_mm: float = Field(
+        1.0, ge=0.3, le=5, description="mean spacing of the Poisson-disk sampled points (mm)"
+    )
+    facing_deg: float = Field(
+        60.0, gt=0, le=180, description="keep the surface facing anterior within this angle"
+    )
+    anterior: tuple[float, float, float] = Field(
+        (0.0, -1.0, 0.0), description="towards the chest wall's front in the CT frame (LPS: -y)"
+    )
+
+
+def run_labelmap(inputs: Mapping[str, Any], p: LabelmapParams) -> dict[str, Any]:
+    """P_ct from the CT's label map (node ``ct_segmentation``, e.g. TotalSegmentator's)."""
+    seg = inputs.get("segmentation")
+    if seg is None:
+        raise DataError(
+            "ct.labelmap needs the CT's label map: give it with --template-labels FILE "
+            "(TotalSegmentator's NIfTI or mask folder, or a Slicer .seg.nrrd)"
+        )
+    return extract_labelmap(
+        inputs["ct"], seg, p, inputs.get("gt_labels"), inputs.get("gt_cartilage_surface")
+    )
 
 
 def run(inputs: Mapping[str, Any], p: CtParams) -> dict[str, Any]:
@@ -74,8 +141,17 @@ def ribpath_methods() -> list[Method]:
             stage="ct_extraction",
             params=CtParams,
             run=run,
-            summary="bone threshold; cartilages 2-5 grown from rib ends to the sternum; P_ct",
-        )
+            summary="bone by hysteresis; cartilage found by anatomy (thin, in the chest wall, "
+            "leaving a rib); numbered from the sternal angle or the ribs in view; P_ct",
+        ),
+        Method(
+            id="ct.labelmap",
+            stage="ct_extraction",
+            params=LabelmapParams,
+            run=run_labelmap,
+            summary="cartilage from a label map (TotalSegmentator, Slicer), split by the rib "
+            "each part joins, named by rib; P_ct",
+        ),
     ]
 
 
@@ -95,7 +171,7 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
     cloud = scene.get("cartilage_points").data
     return [
         ReportSection(
-            title="CT extraction (ct.threshold)",
+            title=f"CT extraction ({step.get('method', 'ct')})",
             text="P_ct by label over CT slices (the template frame's 3-D view above shows it "
             "with the bone mesh).",
             table=rows or None,

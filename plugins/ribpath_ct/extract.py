@@ -1,4 +1,5 @@
-"""The steps of ``ct.threshold``: check, resample, bone, sternum, cartilages, points, scores."""
+"""The steps of ``ct.threshold``: check, resample, body and bone, sternum when in view,
+cartilages by anatomy, numbering, points, scores."""
 
 from __future__ import annotations
 
@@ -6,23 +7,43 @@ import time
 from typing import Any
 
 import numpy as np
-import open3d as o3d
 import pyvista as pv
 import SimpleITK as sitk
 from scipy import ndimage
 
 from ribpath.geometry import nearest_distances
-from ribpath.scene import label_names, labelled_points, labelmap_names
+from ribpath.scene import label_names, labelmap_names
 
-BONE, STERNUM, OTHER_CARTILAGE = 1, 2, 3
+from .anatomy import (
+    anterior_half,
+    body_mask,
+    depth_mm,
+    hysteresis,
+    midline_x,
+    rib_order,
+    thick_zone,
+)
+from .points import BONE, STERNUM, bone_mesh, facing_part, level_between, lookup, point_cloud
+
+OTHER_CARTILAGE = 3
 ROI = [f"{s}{k}" for s in "LR" for k in (2, 3, 4, 5)]
 LABEL_OF = {name: 10 + i for i, name in enumerate(ROI)}  # L2..L5 = 10..13, R2..R5 = 14..17
 # the cartilages just above and below the ROI, which a sweep over 2-5 images as well
 NEIGHBOURS = [f"{s}{k}" for s in "LR" for k in (1, 6)]
 LABEL_OF.update({name: 18 + i for i, name in enumerate(NEIGHBOURS)})  # L1, L6, R1, R6
+# the lower cartilages, which a partial field of view over the costal margin holds
+LOWER = [f"{s}{k}" for s in "LR" for k in range(7, 13)]
+LABEL_OF.update({name: 22 + i for i, name in enumerate(LOWER)})  # L7..L12 = 22..27, R7.. = 28..
 NAMES = {BONE: "bone", STERNUM: "sternum", OTHER_CARTILAGE: "cartilage_other"}
 NAMES.update({v: f"cartilage_{k}" for k, v in LABEL_OF.items()})
 CONTACT_MM = 3.0
+SPINE_HALF_WIDTH_MM = 45.0  # vertebral body and transverse processes, where the ribs join
+MIN_RIB_MM3 = 100.0  # the smallest rib piece counted (a rib's tip at the field of view's edge)
+MIN_CARTILAGE_MM3 = 150.0
+# costal cartilage lies in the chest wall, no deeper under the skin than the rib it leaves
+# (give or take a rib's half thickness); an organ's edge against a rib lies inside the cage
+WALL_MARGIN_MM = 5.0
+SAME_RIB_MM = 10.0  # rib pieces whose heights at the common azimuth differ less: one rib
 
 
 def check_ct(ct: sitk.Image, bone_hu: float) -> None:
@@ -74,7 +95,7 @@ def _largest_components(mask: np.ndarray, min_voxels: int) -> tuple[np.ndarray, 
 
 def find_sternum(lab: np.ndarray, keep: list[int], body: np.ndarray, h: float) -> int:
     """The bone component on the anterior midline: long in z, near the body's centre in x,
-    the most anterior such component."""
+    the most anterior such component; 0 when none is in view."""
     _, _, xs = np.nonzero(body[body.shape[0] // 2 : body.shape[0] // 2 + 1])
     cx = xs.mean() if len(xs) else body.shape[2] / 2
     best, best_y = 0, np.inf
@@ -89,8 +110,6 @@ def find_sternum(lab: np.ndarray, keep: list[int], body: np.ndarray, h: float) -
         y_mid = yy.mean() + sl[1].start
         if y_mid < best_y:
             best, best_y = i, y_mid
-    if not best:
-        raise ValueError("no sternum found: no long bone on the anterior midline of the CT")
     return best
 
 
@@ -122,25 +141,40 @@ def extract(
     times["resample_smooth_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    body = smooth > -500
-    bone_mask = smooth > p.bone_hu
+    body = body_mask(smooth)
+    depth = depth_mm(body, h)
+    bone_mask = hysteresis(smooth, p.bone_hu, p.bone_low_hu) & body
     lab, keep = _largest_components(bone_mask, int(p.min_bone_ml * 1000 / h**3))
     if not keep:
         raise ValueError("no bone found: no bone component above min_bone_ml")
     st = find_sternum(lab, keep, body, h)
-    sternum = lab == st
+    sternum = lab == st if st else np.zeros(lab.shape, bool)
     cage = np.isin(lab, [i for i in keep if i != st])
-    small_bone = bone_mask & ~sternum & ~cage  # calcified foci and noise
+    small_bone = (smooth > p.bone_hu) & body & ~sternum & ~cage  # calcified foci and noise
     times["bone_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    crop = _anterior_box(sternum, smooth.shape, h)
+    window = (smooth >= p.cartilage_low_hu) & (smooth <= p.cartilage_high_hu) & body
     rim = max(1.5, 0.8 * max(ct.GetSpacing()))  # partial-volume rim around bone (mm)
-    found, part, diag = _cartilages(
-        smooth[crop], sternum[crop], cage[crop], small_bone[crop], p, h, rim
+    organs = thick_zone(window, p.max_radius_mm, h)  # liver, heart, spleen: never cartilage
+    allowed = (
+        (depth <= p.max_depth_mm)
+        & anterior_half(body)
+        & ~ndimage.binary_dilation(organs, _ball(max(1, round(rim / h))))
     )
-    labels = np.zeros(smooth.shape, np.uint8)
-    labels[crop] = part
+    if st:
+        crop = _anterior_box(sternum, smooth.shape, h)
+        found, part, diag = _cartilages(
+            smooth[crop], sternum[crop], cage[crop], small_bone[crop], allowed[crop], p, h, rim
+        )
+        diag["numbering"] = "sternal angle: the cartilage meeting the sternum nearest it is the 2nd"
+        labels = np.zeros(smooth.shape, np.uint8)
+        labels[crop] = part
+    else:
+        found, labels, diag = _cartilages_by_rib(
+            smooth, lab, keep, cage, small_bone, allowed, body, depth, p, h, rim
+        )
+    diag["sternum"] = "found" if st else "not in view"
     times["cartilage_s"] = time.perf_counter() - t
 
     labels[cage] = BONE
@@ -149,10 +183,14 @@ def extract(
     label_img.CopyInformation(work)
 
     t = time.perf_counter()
-    cloud = _point_cloud(smooth, labels, found, p, work)
+    wanted = ROI + (NEIGHBOURS if p.neighbours else []) if st else sorted(found)
+    targets = [(n, LABEL_OF[n]) for n in wanted if n in found]
+    if st:
+        targets.append(("sternum", STERNUM))
+    cloud = point_cloud(smooth, labels, targets, p, work, level_between)
     times["points_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    mesh = _bone_mesh(cage | sternum, work)
+    mesh = bone_mesh(cage | sternum, work)
     times["mesh_s"] = time.perf_counter() - t
 
     seen = None
@@ -175,6 +213,79 @@ def extract(
     }
 
 
+def _cartilages_by_rib(smooth, lab, keep, cage, small_bone, allowed, body, depth, p, h, rim):
+    """With no sternum in view: cartilages are the thin, superficial components in the
+    cartilage window that touch a rib, named by side and by the rib they leave. Ribs are
+    counted on each side from the lowest one in view, taken as rib ``lowest_rib``."""
+    mid = midline_x(body)
+    yy = np.nonzero(body[body.shape[0] // 2])[0]
+    cy = float(np.mean(yy)) if len(yy) else body.shape[1] / 2
+    # ribs apart from the spine (they join it at the transverse processes): cut a midline block
+    spine = np.zeros(cage.shape, bool)
+    x0, x1 = int(max(0, mid - SPINE_HALF_WIDTH_MM / h)), int(mid + SPINE_HALF_WIDTH_MM / h) + 1
+    spine[:, int(cy) :, x0:x1] = True
+    rib_lab, n = ndimage.label(cage & ~spine)
+    sizes = np.bincount(rib_lab.ravel())
+    ribs = [i for i in range(1, n + 1) if sizes[i] * h**3 >= MIN_RIB_MM3]
+    xs = ndimage.mean(np.indices(cage.shape)[2], rib_lab, ribs) if ribs else []
+    side_of = {i: ("L" if x > mid else "R") for i, x in zip(ribs, xs, strict=True)}
+    number: dict[int, int] = {}
+    counted = {}
+    for side in "LR":
+        mine = [i for i in ribs if side_of[i] == side]
+        height = rib_order(rib_lab, mine, (cy, mid), h)
+        rank, last = -1, -np.inf
+        for i in sorted(mine, key=height.get):  # pieces of one rib read at about one height
+            if height[i] - last > SAME_RIB_MM:
+                rank += 1
+            last = height[i]
+            number[i] = p.lowest_rib - rank
+        counted[side] = rank + 1
+    near_bone = ndimage.binary_dilation(cage, _ball(max(1, round(rim / h))))
+    window = (smooth >= p.cartilage_low_hu) & (smooth <= p.cartilage_high_hu)
+    cand = ((window & ~near_bone) | small_bone) & allowed
+    cand = ndimage.binary_opening(cand, _ball(1))
+    comp, _ = ndimage.label(cand)
+    reach = _ball(max(1, round((CONTACT_MM + rim) / h)))
+    zone = ndimage.binary_dilation(rib_lab > 0, reach)
+    comp = _split_at_ribs(comp, zone, h)
+    owner = ndimage.grey_dilation(rib_lab, footprint=reach)  # the rib each contact lies by
+    sizes = np.bincount(comp.ravel())
+    labels = np.zeros(smooth.shape, np.uint8)
+    found: dict[str, int] = {}
+    grow = (window | small_bone) & allowed
+    pad = max(1, round(rim / h)) + 1
+    objects = ndimage.find_objects(comp)
+    for c in range(1, len(sizes)):
+        if sizes[c] * h**3 < MIN_CARTILAGE_MM3 or objects[c - 1] is None:
+            continue
+        contact = owner[(comp == c) & zone]
+        contact = contact[np.isin(contact, list(number))]
+        if not len(contact):
+            continue
+        rib = int(np.bincount(contact).argmax())
+        wall = np.percentile(depth[rib_lab == rib], 90) + WALL_MARGIN_MM
+        if np.median(depth[objects[c - 1]][comp[objects[c - 1]] == c]) > wall:
+            continue  # deeper than its rib: an organ's edge inside the cage, not cartilage
+        name = f"{side_of[rib]}{number[rib]}"
+        value = LABEL_OF.get(name, OTHER_CARTILAGE)
+        box = tuple(slice(max(0, q.start - pad), q.stop + pad) for q in objects[c - 1])
+        region = ndimage.binary_dilation(
+            comp[box] == c, _ball(pad - 1), mask=grow[box] & ~cage[box]
+        )
+        target = labels[box]
+        target[region & (target == 0)] = value
+        if value != OTHER_CARTILAGE:
+            found[name] = value
+    diag = {
+        "cartilage_components": len(found),
+        "ribs_in_view": ",".join(f"{s}:{counted[s]}" for s in "LR"),
+        "numbering": f"no sternum: ribs counted on each side from the lowest in view, "
+        f"taken as rib {p.lowest_rib}",
+    }
+    return found, labels, diag
+
+
 def _anterior_box(sternum: np.ndarray, shape: tuple[int, ...], h: float) -> tuple[slice, ...]:
     """Where costal cartilages can be: around the sternum, out to the sides and down."""
     zz, yy, xx = np.nonzero(sternum)
@@ -185,11 +296,11 @@ def _anterior_box(sternum: np.ndarray, shape: tuple[int, ...], h: float) -> tupl
     )
 
 
-def _cartilages(smooth, sternum, cage, small_bone, p, h, rim):
+def _cartilages(smooth, sternum, cage, small_bone, allowed, p, h, rim):
     """Cartilage components that bridge a rib and the sternum, numbered from the sternal angle."""
     near_bone = ndimage.binary_dilation(cage | sternum, _ball(max(1, round(rim / h))))
     window = (smooth >= p.cartilage_low_hu) & (smooth <= p.cartilage_high_hu)
-    cand = (window & ~near_bone) | small_bone
+    cand = ((window & ~near_bone) | small_bone) & allowed
     cand = ndimage.binary_opening(cand, _ball(1))
     comp, _ = ndimage.label(cand)
     reach = _ball(max(1, round((CONTACT_MM + rim) / h)))
@@ -211,7 +322,7 @@ def _cartilages(smooth, sternum, cage, small_bone, p, h, rim):
     labels = np.zeros(smooth.shape, np.uint8)
     found: dict[str, int] = {}
     diag: dict[str, Any] = {}
-    grow = window | small_bone
+    grow = (window | small_bone) & allowed
     for side, items in sides.items():
         items.sort(reverse=True)  # superior first
         if not items:
@@ -289,107 +400,6 @@ def _watershed(mine: np.ndarray, markers: np.ndarray) -> np.ndarray:
     return np.where(mine, basins, 0)
 
 
-def _level(smooth: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
-    """Iso-value half way between the structure and the tissue around it."""
-    inner = ndimage.binary_erosion(mask, iterations=1)
-    inside = np.median(smooth[inner if inner.any() else mask])
-    shell = ndimage.binary_dilation(mask, iterations=4) & ~ndimage.binary_dilation(
-        mask, iterations=2
-    )
-    around = smooth[shell]
-    around = around[(around > -200) & (around < inside)]
-    outside = np.median(around) if len(around) else 40.0
-    return float((inside + outside) / 2), float(outside)
-
-
-def _point_cloud(smooth, labels, found, p, work) -> pv.PolyData:
-    """Iso-surface of each structure at the level half way to its surroundings (sub-voxel),
-    Poisson-disk sampled (open3d) at ``point_spacing_mm``; only the part whose outward normal
-    lies within ``facing_deg`` of ``anterior`` (what a probe on the chest sees, as in P_us)."""
-    pts, labs, names = [], [], {}
-    wanted = ROI + (NEIGHBOURS if p.neighbours else [])
-    targets = [(n, LABEL_OF[n]) for n in wanted if n in found] + [("sternum", STERNUM)]
-    anterior = np.asarray(p.anterior, float) / np.linalg.norm(p.anterior)
-    objects = ndimage.find_objects(labels)
-    spacing, origin = np.array(work.GetSpacing()), np.array(work.GetOrigin())
-    o3d.utility.random.seed(p.seed)
-    for out_value, (name, value) in enumerate(targets, start=1):
-        box = tuple(slice(max(0, q.start - 6), q.stop + 6) for q in objects[value - 1])
-        lab, sm = labels[box], smooth[box]
-        mask = lab == value
-        level, outside = _level(sm, mask)
-        zone = ndimage.binary_dilation(mask, iterations=1)
-        vol = np.where(zone, sm, outside).astype(np.float32)
-        corner = origin + np.array([q.start for q in box[::-1]]) * spacing
-        grid = pv.ImageData(dimensions=vol.shape[::-1], spacing=tuple(spacing), origin=corner)
-        grid.point_data["v"] = vol.ravel()
-        surf = grid.contour([level], scalars="v").triangulate().clean()
-        if surf.n_points < 10:
-            continue
-        mesh = o3d.geometry.TriangleMesh(
-            o3d.utility.Vector3dVector(surf.points), o3d.utility.Vector3iVector(surf.regular_faces)
-        )
-        n = max(20, int(surf.area / p.point_spacing_mm**2))
-        xyz = np.asarray(mesh.sample_points_poisson_disk(n, init_factor=3).points)
-        if name != "sternum":  # drop the faces a cartilage shares with its rib and the sternum
-            bone = ndimage.binary_dilation(np.isin(lab, [BONE, STERNUM]), iterations=1)
-            xyz = xyz[~_lookup(bone, xyz - corner + origin, work)]
-        if p.facing_deg < 180:
-            outward = _outward(vol, xyz - corner, spacing)
-            xyz = xyz[outward @ anterior >= np.cos(np.radians(p.facing_deg))]
-        pts.append(xyz)
-        labs.append(np.full(len(xyz), out_value))
-        names[out_value] = name
-    if not pts:
-        raise ValueError("no cartilage or sternum surface could be extracted")
-    return labelled_points(np.concatenate(pts), np.concatenate(labs), names)
-
-
-def _outward(vol: np.ndarray, local: np.ndarray, spacing: np.ndarray) -> np.ndarray:
-    """Unit outward normals (down the intensity gradient) at points ``local`` mm from the
-    corner of the (z, y, x) array ``vol``."""
-    idx = (local / spacing)[:, ::-1].T  # (z, y, x) continuous indices
-    grad = [ndimage.map_coordinates(g, idx, order=1, mode="nearest") for g in np.gradient(vol)]
-    n = -np.stack(grad[::-1], axis=1) / spacing
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
-
-
-def facing_part(surface: pv.PolyData, anterior: np.ndarray, facing_deg: float) -> np.ndarray:
-    """Mask of a phantom surface's points facing ``anterior`` within ``facing_deg``: the
-    outward direction is from the centre of each cross-section ring (same label, fraction)."""
-    pts = np.asarray(surface.points, float)
-    keys = np.stack(
-        [np.asarray(surface.point_data["label"]), np.asarray(surface.point_data["fraction"])], 1
-    )
-    _, ring = np.unique(keys, axis=0, return_inverse=True)
-    ring = ring.ravel()
-    centre = np.zeros((ring.max() + 1, 3))
-    np.add.at(centre, ring, pts)
-    centre /= np.bincount(ring)[:, None]
-    out = pts - centre[ring]
-    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
-    a = np.asarray(anterior, float) / np.linalg.norm(anterior)
-    return out @ a >= np.cos(np.radians(facing_deg))
-
-
-def _lookup(mask: np.ndarray, xyz: np.ndarray, img: sitk.Image) -> np.ndarray:
-    """``mask`` (z, y, x) at physical points of an axis-aligned image grid (nearest voxel)."""
-    idx = np.rint((xyz - np.array(img.GetOrigin())) / np.array(img.GetSpacing())).astype(int)
-    idx = np.clip(idx, 0, np.array(mask.shape[::-1]) - 1)
-    return mask[idx[:, 2], idx[:, 1], idx[:, 0]]
-
-
-def _bone_mesh(mask: np.ndarray, work: sitk.Image) -> pv.PolyData:
-    """A light triangle mesh of the bone for reports (2 mm sampling, decimated)."""
-    step = max(1, round(2.0 / work.GetSpacing()[0]))
-    sub = mask[::step, ::step, ::step].astype(np.float32)
-    sp = np.array(work.GetSpacing()) * step
-    grid = pv.ImageData(dimensions=sub.shape[::-1], spacing=tuple(sp), origin=work.GetOrigin())
-    grid.point_data["m"] = sub.ravel()
-    surf = grid.contour([0.5], scalars="m").triangulate()
-    return surf.decimate(0.7) if surf.n_faces > 2000 else surf
-
-
 def _scores(labels, label_img, cloud, found, gt_labels, gt_surface, seen) -> dict[str, float]:
     """Dice of cartilages 2-5 and branch-label accuracy against the phantom's labels; Chamfer
     distance of P_ct to the true surfaces: P_ct to the whole surface, and the part of the
@@ -433,7 +443,7 @@ def _scores(labels, label_img, cloud, found, gt_labels, gt_surface, seen) -> dic
             a = cloud.points[cloud.point_data["label"] == value]
             b = gt_points[gt_labels_ == gv[0]]
             b_seen = gt_points[(gt_labels_ == gv[0]) & seen]
-            b_seen = b_seen[~_lookup(in_bone, b_seen, label_img)]  # inside rib/sternum: unseen
+            b_seen = b_seen[~lookup(in_bone, b_seen, label_img)]  # inside rib/sternum: unseen
             dists.append((nearest_distances(a, b).mean() + nearest_distances(b_seen, a).mean()) / 2)
         if dists:
             out["chamfer_mm"] = float(np.mean(dists))

@@ -1,0 +1,95 @@
+"""Anatomy a CT extraction reasons with: the body and its surface, bone by hysteresis, thick
+organs, the midline, and the order of the ribs on each side.
+
+Costal cartilage cannot be told from liver, heart or contrast-filled vessels by HU alone
+(portal-phase liver and cartilage both sit near 100-140 HU). What sets it apart is anatomy: it
+is thin and tubular, lies within a few centimetres of the anterior and lateral body surface and
+continues a rib's anterior end. These helpers compute those facts on the working grid
+(arrays are (z, y, x), LPS, isotropic spacing ``h`` mm).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+
+def body_mask(smooth: np.ndarray) -> np.ndarray:
+    """The patient's body: the largest connected region above -500 HU, its holes (lungs,
+    bowel gas) filled slice by slice; the table, the arms' gaps and the air outside drop out."""
+    lab, n = ndimage.label(smooth > -500)
+    if n == 0:
+        return np.zeros(smooth.shape, bool)
+    sizes = np.bincount(lab.ravel())
+    sizes[0] = 0
+    body = lab == int(sizes.argmax())
+    return np.stack([ndimage.binary_fill_holes(s) for s in body])
+
+
+def depth_mm(body: np.ndarray, h: float) -> np.ndarray:
+    """Distance (mm) of every body voxel from the skin. The field of view's top and bottom
+    slices are not skin, so the volume is padded there with body before the transform."""
+    padded = np.pad(body, ((1, 1), (0, 0), (0, 0)), mode="edge")
+    return ndimage.distance_transform_edt(padded, sampling=h)[1:-1].astype(np.float32)
+
+
+def hysteresis(smooth: np.ndarray, high: float, low: float) -> np.ndarray:
+    """Voxels above ``low`` connected to a voxel above ``high``: a thin rib whose partial-volume
+    core barely reaches bone HU keeps its whole cross-section instead of breaking apart."""
+    lab, n = ndimage.label(smooth > low)
+    if n == 0:
+        return np.zeros(smooth.shape, bool)
+    seeded = np.zeros(n + 1, bool)
+    seeded[np.unique(lab[smooth > high])] = True
+    seeded[0] = False
+    return seeded[lab]
+
+
+def thick_zone(mask: np.ndarray, radius_mm: float, h: float) -> np.ndarray:
+    """The parts of ``mask`` a ball of ``radius_mm`` fits into (a morphological opening, done
+    with two distance transforms): liver, heart, spleen and kidneys, never a cartilage."""
+    core = ndimage.distance_transform_edt(mask, sampling=h) > radius_mm
+    if not core.any():
+        return np.zeros(mask.shape, bool)
+    return ndimage.distance_transform_edt(~core, sampling=h) <= radius_mm
+
+
+def anterior_half(body: np.ndarray) -> np.ndarray:
+    """Voxels in front of each slice's coronal mid-plane (LPS: smaller y than the body's centre
+    row): costal cartilage never lies behind it, the spleen, kidneys and spine mostly do."""
+    rows = np.arange(body.shape[1])[None, :, None]
+    counts = body.sum(axis=(1, 2))
+    centre = (body * rows).sum(axis=(1, 2)) / np.maximum(counts, 1)
+    return rows < centre[:, None, None]
+
+
+def midline_x(body: np.ndarray) -> float:
+    """The body's left-right centre (x index), from the body mask's mean column."""
+    xs = np.nonzero(body.any(axis=(0, 1)))[0]
+    weights = body.sum(axis=(0, 1))[xs]
+    return float(np.average(xs, weights=weights)) if len(xs) else body.shape[2] / 2
+
+
+def rib_order(
+    lab: np.ndarray, ribs: list[int], centre: tuple[float, float], h: float
+) -> dict[int, float]:
+    """Each rib component's height at one common azimuth around the body's axis (mm).
+
+    Ribs wind round the chest as near-parallel helices that fall from back to front, so a
+    rib's height ``z`` is close to linear in its azimuth ``phi``. Each component's own slope is
+    unreliable on a short piece, so one slope (the median over the long pieces) is shared and
+    every rib's height is read at the azimuth all ribs share: sorting by it orders the ribs
+    from the lowest up even when the field of view holds only pieces of them.
+    """
+    cy, cx = centre
+    fits: dict[int, tuple[float, float, float]] = {}
+    slopes = []
+    for i in ribs:
+        zz, yy, xx = np.nonzero(lab == i)
+        phi = np.arctan2(yy - cy, np.abs(xx - cx))  # 0 lateral, -pi/2 anterior, +pi/2 back
+        fits[i] = (float(zz.mean()), float(phi.mean()), float(np.ptp(phi)))
+        if np.ptp(phi) > 0.3:
+            slopes.append(np.polyfit(phi, zz, 1)[0])
+    slope = float(np.median(slopes)) if slopes else 0.0
+    phi0 = float(np.median([f[1] for f in fits.values()])) if fits else 0.0
+    return {i: (z + slope * (phi0 - p)) * h for i, (z, p, _) in fits.items()}
