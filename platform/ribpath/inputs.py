@@ -181,9 +181,8 @@ def _slicer_segmentation(img: sitk.Image, path: FsPath) -> tuple[sitk.Image, dic
     """Merge a Slicer ``.seg.nrrd`` (one layer, or one vector component a layer) into one
     label map; values renumbered 1..N in segment order."""
     keys = set(img.GetMetaDataKeys())
-    layers = [
-        sitk.VectorIndexSelectionCast(img, k) for k in range(img.GetNumberOfComponentsPerPixel())
-    ]
+    n = img.GetNumberOfComponentsPerPixel()
+    layers = [sitk.VectorIndexSelectionCast(img, k) for k in range(n)] if n > 1 else [img]
     arrays = [sitk.GetArrayFromImage(layer) for layer in layers]
     if arrays[0].ndim != 3:
         raise SceneError(f"{path}: a segmentation must be 3-D")

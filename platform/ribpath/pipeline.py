@@ -244,7 +244,12 @@ def run_summary(scene: Scene) -> dict[str, Any]:
     """The ``--json`` summary of a run (keys documented in docs/formats.md)."""
     evaluation = scene.get("evaluation").data if "evaluation" in scene else {}
     stages = {
-        s["stage"]: {"method": s["method"], "seconds": s["seconds"], "metrics": s["metrics"]}
+        s["stage"]: {
+            "method": s["method"],
+            "seconds": s["seconds"],
+            "metrics": s["metrics"],
+            "diagnostics": s.get("diagnostics") or {},
+        }
         for s in scene.meta.get("steps", [])
     }
     return jsonable(

@@ -169,12 +169,13 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
     diag = step.get("diagnostics") or {}
     rows = [{"measure": k, "value": v} for k, v in {**metrics, **diag}.items()]
     cloud = scene.get("cartilage_points").data
+    labels = scene.get("ct_labels").data if "ct_labels" in scene else None
     return [
         ReportSection(
             title=f"CT extraction ({step.get('method', 'ct')})",
-            text="P_ct by label over CT slices (the template frame's 3-D view above shows it "
-            "with the bone mesh).",
+            text="Axial and coronal CT slices through P_ct with the extracted bone and "
+            "cartilage (the template frame's 3-D view above shows P_ct with the bone mesh).",
             table=rows or None,
-            figures=[overlay_slices(scene.get("ct").data, cloud)],
+            figures=[overlay_slices(scene.get("ct").data, labels, cloud)],
         )
     ]

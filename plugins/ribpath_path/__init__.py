@@ -37,7 +37,13 @@ def run_plan(inputs: Mapping[str, Any], p: PlanParams) -> dict[str, Any]:
         raise DataError("cartilage_points carries no 'label' array: planning needs L2..R5")
     try:
         path = plan(
-            np.asarray(cloud.points), labels, names, p.spaces, np.array(p.posterior), p.seed
+            np.asarray(cloud.points),
+            labels,
+            names,
+            p.spaces,
+            np.array(p.posterior),
+            p.seed,
+            p.waypoints,
         )
     except ValueError as exc:
         raise DataError(str(exc)) from None

@@ -28,7 +28,15 @@ class ProbeParams(Params):
 class PlanParams(Params):
     spaces: dict[str, int] = Field(
         {"2-3": 2, "3-4": 3, "4-5": 4},
-        description="waypoints per intercostal space 'upper-lower' (cartilage numbers)",
+        description="waypoints per intercostal space 'upper-lower' (cartilage numbers); "
+        "a space not in view is skipped",
+    )
+    waypoints: int = Field(
+        3,
+        ge=1,
+        le=10,
+        description="on a side with none of 'spaces' in view (a partial template), every space "
+        "between consecutive cartilages in view gets this many waypoints",
     )
     posterior: tuple[float, float, float] = Field(
         (0.0, 1.0, 0.0), description="into the body in the template frame (LPS: +y)"

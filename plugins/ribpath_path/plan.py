@@ -7,6 +7,8 @@ bounding cartilage, and the midpoints of the pairs are the waypoints.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from sklearn.cluster import KMeans
 
@@ -37,6 +39,29 @@ def tangents(centroids: np.ndarray, cloud: np.ndarray, midline: np.ndarray) -> n
     return t / np.linalg.norm(t, axis=1, keepdims=True)
 
 
+def spaces_in_view(
+    names: set[str], spaces: dict[str, int], waypoints: int
+) -> dict[str, dict[str, int]]:
+    """The spaces to plan on each side: those of ``spaces`` whose two cartilages are both in
+    view; on a side that has none of them (a partial template, e.g. a CT of the costal
+    margin only), every space between two consecutive cartilages in view, ``waypoints``
+    each."""
+    out: dict[str, dict[str, int]] = {}
+    for side in ("L", "R"):
+        asked = {k: n for k, n in spaces.items() if {f"{side}{c}" for c in k.split("-")} <= names}
+        if not asked:
+            seen = sorted(int(n[1:]) for n in names if n[:1] == side and n[1:].isdigit())
+            asked = {f"{a}-{b}": waypoints for a, b in itertools.pairwise(seen) if b == a + 1}
+        if asked:
+            out[side] = asked
+    if not out:
+        raise ValueError(
+            "no intercostal space in view: a space needs two consecutive cartilages on one "
+            f"side (cartilages: {', '.join(sorted(names)) or 'none'})"
+        )
+    return out
+
+
 def plan(
     points: np.ndarray,
     labels: np.ndarray,
@@ -44,23 +69,19 @@ def plan(
     spaces: dict[str, int],
     posterior: np.ndarray,
     seed: int,
+    waypoints: int = 3,
 ) -> Path:
-    """The waypoints of every space on both sides, as one path: each side visited space by
-    space, alternating medial-to-lateral and back, so the robot never doubles back."""
+    """The waypoints of every space in view on both sides, as one path: each side visited
+    space by space, alternating medial-to-lateral and back, so the robot never doubles back."""
     value_of = {name: value for value, name in names.items()}
     midline = points.mean(axis=0)
     posterior = np.asarray(posterior, float) / np.linalg.norm(posterior)
     out = []
-    for side in ("L", "R"):
-        for row, (space, n) in enumerate(spaces.items()):
+    for side, side_spaces in spaces_in_view(set(value_of), spaces, waypoints).items():
+        for row, (space, n) in enumerate(side_spaces.items()):
             upper, lower = space.split("-")
             centroids, along = [], []
             for name in (f"{side}{upper}", f"{side}{lower}"):
-                if name not in value_of:
-                    raise ValueError(
-                        f"cartilage_points has no '{name}' label "
-                        f"(labels: {', '.join(sorted(value_of))})"
-                    )
                 cloud = points[labels == value_of[name]]
                 try:
                     c = ordered_centroids(cloud, n, midline, seed)
