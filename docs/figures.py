@@ -14,6 +14,7 @@ from ribpath.scene import Scene
 
 HERE = Path(__file__).resolve().parent
 PEERS = HERE.parent.parent / "shared" / "data" / "peers"
+REAL_CT = HERE.parent.parent / "shared" / "data" / "real" / "ct"
 
 
 def register_face() -> None:
@@ -323,7 +324,26 @@ def dense_graph() -> None:
     (HERE / "images" / "dense-graph.png").write_bytes(png)
 
 
+def ct_real() -> None:
+    """Both CT-extraction routes on the shared real CT: the report's overlay of each."""
+    from ribpath.inputs import read_ct, read_labelmap
+    from ribpath.registry import Registry
+    from ribpath.scene import attach_label_names
+    from ribpath_ct.figures import overlay_slices
+
+    ct = read_ct(REAL_CT / "example_ct_dicom")
+    seg, names = read_labelmap(REAL_CT / "example_seg_dicom.nii.gz")
+    reg = Registry(only={"ribpath_ct"})
+    for method_id in ("ct.threshold", "ct.labelmap"):
+        method = reg.method(method_id)
+        inputs = {"ct": ct, "segmentation": attach_label_names(seg, names)}
+        out, _ = reg.run_method(method, inputs, reg.make_params(method, {}, "docs"), "docs")
+        png = overlay_slices(ct, out["ct_labels"], out["cartilage_points"])
+        (HERE / "images" / f"ct-real-{method_id.split('.')[1]}.png").write_bytes(png)
+
+
 FIGURES = {
+    "ct-real": ct_real,
     "face": register_face,
     "demo": demo,
     "phantom": phantom,

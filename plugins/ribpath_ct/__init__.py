@@ -48,12 +48,13 @@ class CtParams(Params):
     neighbours: bool = Field(
         True, description="also cartilages 1 and 6 (L1, L6, R1, R6), which a sweep images too"
     )
-    bone_low_hu: float = Field(
-        150.0,
+    bone_low_hu: float | None = Field(
+        None,
         ge=50,
         le=1000,
-        description="bone grows from bone_hu into voxels above this (hysteresis; HU): a thin "
-        "rib's partial-volume rim stays bone",
+        description="bone grows from bone_hu into voxels above this (hysteresis; HU), so a thin "
+        "rib's partial-volume rim stays bone; default: bone_hu less 25 HU per mm of the CT's "
+        "coarsest spacing beyond 1 mm, at most 50 HU less (partial volume grows with the voxel)",
     )
     min_bone_ml: float = Field(
         0.3, ge=0, le=100, description="bone components smaller than this are noise (ml)"
@@ -82,7 +83,7 @@ class CtParams(Params):
             raise ValueError("cartilage_low_hu must be below cartilage_high_hu")
         if self.cartilage_high_hu >= self.bone_hu + 100:
             raise ValueError("cartilage_high_hu must not reach far into bone (bone_hu)")
-        if self.bone_low_hu > self.bone_hu:
+        if self.bone_low_hu is not None and self.bone_low_hu > self.bone_hu:
             raise ValueError("bone_low_hu must not be above bone_hu")
         return self
 

@@ -11,7 +11,21 @@ continues a rib's anterior end. These helpers compute those facts on the working
 from __future__ import annotations
 
 import numpy as np
+import SimpleITK as sitk
 from scipy import ndimage
+
+
+def distance_mm(mask: np.ndarray, h: float) -> np.ndarray:
+    """Distance (mm) of every voxel inside ``mask`` to the nearest voxel outside it (0 outside):
+    ITK's Maurer distance map, linear in the voxels and multi-threaded, several times faster
+    than scipy's exact transform on a whole CT."""
+    img = sitk.GetImageFromArray(mask.astype(np.uint8))
+    img.SetSpacing((h, h, h))
+    d = sitk.SignedMaurerDistanceMap(
+        img, insideIsPositive=True, squaredDistance=False, useImageSpacing=True
+    )
+    d = sitk.GetArrayFromImage(d) + h  # ITK measures to the boundary voxels, scipy beyond them
+    return np.where(mask, d, 0.0).astype(np.float32)
 
 
 def body_mask(smooth: np.ndarray) -> np.ndarray:
@@ -30,7 +44,7 @@ def depth_mm(body: np.ndarray, h: float) -> np.ndarray:
     """Distance (mm) of every body voxel from the skin. The field of view's top and bottom
     slices are not skin, so the volume is padded there with body before the transform."""
     padded = np.pad(body, ((1, 1), (0, 0), (0, 0)), mode="edge")
-    return ndimage.distance_transform_edt(padded, sampling=h)[1:-1].astype(np.float32)
+    return distance_mm(padded, h)[1:-1]
 
 
 def hysteresis(smooth: np.ndarray, high: float, low: float) -> np.ndarray:
@@ -48,10 +62,10 @@ def hysteresis(smooth: np.ndarray, high: float, low: float) -> np.ndarray:
 def thick_zone(mask: np.ndarray, radius_mm: float, h: float) -> np.ndarray:
     """The parts of ``mask`` a ball of ``radius_mm`` fits into (a morphological opening, done
     with two distance transforms): liver, heart, spleen and kidneys, never a cartilage."""
-    core = ndimage.distance_transform_edt(mask, sampling=h) > radius_mm
+    core = distance_mm(mask, h) > radius_mm
     if not core.any():
         return np.zeros(mask.shape, bool)
-    return ndimage.distance_transform_edt(~core, sampling=h) <= radius_mm
+    return distance_mm(~core, h) <= radius_mm
 
 
 def anterior_half(body: np.ndarray) -> np.ndarray:
@@ -93,3 +107,12 @@ def rib_order(
     slope = float(np.median(slopes)) if slopes else 0.0
     phi0 = float(np.median([f[1] for f in fits.values()])) if fits else 0.0
     return {i: (z + slope * (phi0 - p)) * h for i, (z, p, _) in fits.items()}
+
+
+def length_mm(mask: np.ndarray, h: float) -> float:
+    """A structure's extent along its principal axis (mm)."""
+    pts = np.argwhere(mask) * h
+    if len(pts) < 3:
+        return 0.0
+    axis = np.linalg.svd(pts - pts.mean(0), full_matrices=False)[2][0]
+    return float(np.ptp(pts @ axis))

@@ -19,6 +19,7 @@ from .anatomy import (
     body_mask,
     depth_mm,
     hysteresis,
+    length_mm,
     midline_x,
     rib_order,
     thick_zone,
@@ -37,12 +38,16 @@ LABEL_OF.update({name: 22 + i for i, name in enumerate(LOWER)})  # L7..L12 = 22.
 NAMES = {BONE: "bone", STERNUM: "sternum", OTHER_CARTILAGE: "cartilage_other"}
 NAMES.update({v: f"cartilage_{k}" for k, v in LABEL_OF.items()})
 CONTACT_MM = 3.0
+CHEST_BESIDE_STERNUM_MM = 60.0  # the chest reaches at least this far either side of it
 SPINE_HALF_WIDTH_MM = 45.0  # vertebral body and transverse processes, where the ribs join
 MIN_RIB_MM3 = 100.0  # the smallest rib piece counted (a rib's tip at the field of view's edge)
 MIN_CARTILAGE_MM3 = 150.0
 # costal cartilage lies in the chest wall, no deeper under the skin than the rib it leaves
 # (give or take a rib's half thickness); an organ's edge against a rib lies inside the cage
 WALL_MARGIN_MM = 5.0
+# the shortest costal cartilage (the first) is 2-3 cm long: a shorter piece in view is no
+# evidence of a cartilage's tube
+MIN_CARTILAGE_LENGTH_MM = 20.0
 SAME_RIB_MM = 10.0  # rib pieces whose heights at the common azimuth differ less: one rib
 
 
@@ -95,9 +100,13 @@ def _largest_components(mask: np.ndarray, min_voxels: int) -> tuple[np.ndarray, 
 
 def find_sternum(lab: np.ndarray, keep: list[int], body: np.ndarray, h: float) -> int:
     """The bone component on the anterior midline: long in z, near the body's centre in x,
+    with the chest on both sides of it (a field of view cut at the midline shows no sternum),
     the most anterior such component; 0 when none is in view."""
     _, _, xs = np.nonzero(body[body.shape[0] // 2 : body.shape[0] // 2 + 1])
     cx = xs.mean() if len(xs) else body.shape[2] / 2
+    columns = np.flatnonzero(body.any(axis=(0, 1)))
+    if not len(columns):
+        return 0
     best, best_y = 0, np.inf
     objects = ndimage.find_objects(lab)
     for i in keep:
@@ -106,6 +115,8 @@ def find_sternum(lab: np.ndarray, keep: list[int], body: np.ndarray, h: float) -
         _, yy, xx = np.nonzero(lab[sl] == i)
         x_mid = xx.mean() + sl[2].start
         if z_extent < 40 or abs(x_mid - cx) * h > 25 or (sl[2].stop - sl[2].start) * h > 80:
+            continue
+        if min(x_mid - columns[0], columns[-1] - x_mid) * h < CHEST_BESIDE_STERNUM_MM:
             continue
         y_mid = yy.mean() + sl[1].start
         if y_mid < best_y:
@@ -143,7 +154,10 @@ def extract(
     t = time.perf_counter()
     body = body_mask(smooth)
     depth = depth_mm(body, h)
-    bone_mask = hysteresis(smooth, p.bone_hu, p.bone_low_hu) & body
+    low = p.bone_low_hu
+    if low is None:  # partial volume grows with the voxel: 0 HU at 1 mm, 50 HU at 3 mm
+        low = p.bone_hu - 25.0 * float(np.clip(max(ct.GetSpacing()) - 1.0, 0.0, 2.0))
+    bone_mask = hysteresis(smooth, p.bone_hu, low) & body
     lab, keep = _largest_components(bone_mask, int(p.min_bone_ml * 1000 / h**3))
     if not keep:
         raise ValueError("no bone found: no bone component above min_bone_ml")
@@ -249,7 +263,6 @@ def _cartilages_by_rib(smooth, lab, keep, cage, small_bone, allowed, body, depth
     reach = _ball(max(1, round((CONTACT_MM + rim) / h)))
     zone = ndimage.binary_dilation(rib_lab > 0, reach)
     comp = _split_at_ribs(comp, zone, h)
-    owner = ndimage.grey_dilation(rib_lab, footprint=reach)  # the rib each contact lies by
     sizes = np.bincount(comp.ravel())
     labels = np.zeros(smooth.shape, np.uint8)
     found: dict[str, int] = {}
@@ -259,17 +272,25 @@ def _cartilages_by_rib(smooth, lab, keep, cage, small_bone, allowed, body, depth
     for c in range(1, len(sizes)):
         if sizes[c] * h**3 < MIN_CARTILAGE_MM3 or objects[c - 1] is None:
             continue
-        contact = owner[(comp == c) & zone]
-        contact = contact[np.isin(contact, list(number))]
-        if not len(contact):
+        box = objects[c - 1]
+        touch = (comp[box] == c) & zone[box]
+        contact = _nearest_rib(rib_lab, box, h)[touch]  # the rib each contact lies by
+        keep = np.isin(contact, list(number))
+        if not keep.any():
             continue
-        rib = int(np.bincount(contact).argmax())
+        # a costal cartilage leaves its own rib and runs medially, level or rising: it may
+        # reach the end of the rib above (the lower ones join the cartilage above), never the
+        # rib below; so it belongs to the lowest rib it touches
+        rib = int(max(np.unique(contact[keep]), key=number.get))
+        mine = comp[box] == c
+        if length_mm(mine, h) < MIN_CARTILAGE_LENGTH_MM:
+            continue  # too short to tell a cartilage's tube from a speck
         wall = np.percentile(depth[rib_lab == rib], 90) + WALL_MARGIN_MM
-        if np.median(depth[objects[c - 1]][comp[objects[c - 1]] == c]) > wall:
+        if np.median(depth[box][mine]) > wall:
             continue  # deeper than its rib: an organ's edge inside the cage, not cartilage
         name = f"{side_of[rib]}{number[rib]}"
         value = LABEL_OF.get(name, OTHER_CARTILAGE)
-        box = tuple(slice(max(0, q.start - pad), q.stop + pad) for q in objects[c - 1])
+        box = tuple(slice(max(0, q.start - pad), q.stop + pad) for q in box)
         region = ndimage.binary_dilation(
             comp[box] == c, _ball(pad - 1), mask=grow[box] & ~cage[box]
         )
@@ -344,6 +365,20 @@ def _cartilages(smooth, sternum, cage, small_bone, allowed, p, h, rim):
                 found[name] = value
     diag["cartilage_components"] = int(sum(len(v) for v in sides.values()))
     return found, labels, diag
+
+
+def _nearest_rib(rib_lab: np.ndarray, box: tuple[slice, ...], h: float) -> np.ndarray:
+    """The label of the nearest rib piece at every voxel of ``box`` (looked for a little
+    beyond it, so a rib just outside the box still counts)."""
+    pad = int(np.ceil((CONTACT_MM + 3.0) / h)) + 1
+    big = tuple(slice(max(0, q.start - pad), q.stop + pad) for q in box)
+    sub = rib_lab[big]
+    if not sub.any():
+        return np.zeros(tuple(q.stop - q.start for q in box), rib_lab.dtype)
+    _, idx = ndimage.distance_transform_edt(sub == 0, return_indices=True)
+    nearest = sub[tuple(idx)]
+    inner = tuple(slice(q.start - b.start, q.stop - b.start) for q, b in zip(box, big, strict=True))
+    return nearest[inner]
 
 
 def _split_at_ribs(comp: np.ndarray, cage_zone: np.ndarray, h: float) -> np.ndarray:

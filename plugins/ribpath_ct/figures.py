@@ -62,6 +62,12 @@ def overlay_slices(ct: sitk.Image, labels: sitk.Image | None, cloud: pv.PolyData
             )
         near = np.abs(idx[:, axis] - centre[axis]) < 2.0 / spacing[axis]
         ax.scatter(idx[near, u], idx[near, v], s=3, c="red", linewidths=0)
+        cols = np.flatnonzero((sl > -500).any(axis=0))
+        rows = np.flatnonzero((sl > -500).any(axis=1))
+        if len(cols) and len(rows):  # the body, not the air and the table around it
+            ax.set_xlim(cols[0] - 5, cols[-1] + 5)
+            lo, hi = rows[0] - 5, rows[-1] + 5
+            ax.set_ylim((hi, lo) if axis == 2 else (lo, hi))
         ax.set_title(f"{title}: bone (yellow), cartilage (filled), P_ct (red)")
         ax.axis("off")
     fig.tight_layout()

@@ -108,7 +108,7 @@ def test_labelmap_route_covers_the_cartilage_and_names_branches_by_their_rib(lab
         assert name == f"{side[0].upper()}{number}"
 
 
-def test_run_plans_on_the_spaces_in_view_of_a_partial_template(tmp_path, capsys):
+def test_run_takes_the_dicom_folder_and_the_label_map_from_the_command_line(tmp_path, capsys):
     out = tmp_path / "out"
     code = main(
         [
@@ -118,9 +118,9 @@ def test_run_plans_on_the_spaces_in_view_of_a_partial_template(tmp_path, capsys)
             "--template-labels",
             str(SEG),
             "--ct",
-            "ct.threshold",
+            "ct.labelmap",
             "--until",
-            "path_planning",
+            "ct_extraction",
             "-o",
             str(out),
             "--json",
@@ -128,8 +128,11 @@ def test_run_plans_on_the_spaces_in_view_of_a_partial_template(tmp_path, capsys)
         ]
     )
     assert code == 0, capsys.readouterr().err
-    summary = json.loads((tmp_path / "s.json").read_text())
-    assert summary["stages"]["ct_extraction"]["diagnostics"]["sternum"] == "not in view"
+    stage = json.loads((tmp_path / "s.json").read_text())["stages"]["ct_extraction"]
+    assert stage["method"] == "ct.labelmap"
+    assert stage["diagnostics"]["numbering"] == "rib labels of the label map"
     manifest = json.loads((out / "scene" / "scene.json").read_text())
-    assert "template_waypoints" in [n["id"] for n in manifest["nodes"]]
+    assert {"ct", "ct_segmentation", "cartilage_points", "ct_labels"} <= {
+        n["id"] for n in manifest["nodes"]
+    }
     assert (out / "report.html").stat().st_size > 10_000

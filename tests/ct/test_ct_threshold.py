@@ -123,3 +123,29 @@ def test_a_field_of_view_cut_below_rib_7_and_above_rib_1_keeps_the_numbers(regis
     out = _run(registry, template, ct=cut)
     assert out["metrics"]["cartilages_found"] == 8
     assert out["metrics"]["branch_labels_correct"] == 1.0
+
+
+def test_a_field_of_view_below_the_sternum_counts_the_ribs_in_view(registry, template):
+    """The costal margin alone (cut below the xiphoid, as a liver CT is): no sternum, ribs
+    counted from the lowest in view (the phantom's ribs end at 10), each cartilage named after
+    the lowest rib it touches."""
+    ct = template.get("ct").data
+    truth = template.get("gt_cartilage_surface").data
+    names = {v: k for k, v in label_names(truth).items()}
+    st = truth.points[truth.point_data["label"] == names["sternum"]]
+    k = int((st[:, 2].min() - 5.0 - ct.GetOrigin()[2]) / ct.GetSpacing()[2])
+    cut = ct[:, :, :k]
+    out = _run(registry, template, ct=cut, lowest_rib=10)
+    diag = out["diagnostics"]
+    assert diag["sternum"] == "not in view"
+    gt = sitk.GetArrayFromImage(template.get("gt_labels").data)[:k]
+    gt_names = {int(v): n for v, n in template.get("gt_labels").meta["labels"].items()}
+    ribs = {
+        side: sum(
+            ((gt == v).sum() >= 300) for v, n in gt_names.items() if n.startswith(f"rib_{side}")
+        )
+        for side in "LR"
+    }
+    assert diag["ribs_in_view"] == f"L:{ribs['L']},R:{ribs['R']}"
+    found = diag["found"].split(",")
+    assert {"L10", "R10"} <= set(found)

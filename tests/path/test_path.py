@@ -78,6 +78,36 @@ def test_planning_follows_the_protocol_the_truth_is_defined_by(registry, subject
     assert out["metrics"]["planning_error_mean_mm"] < 1.5
 
 
+def test_a_partial_template_is_planned_on_the_spaces_in_view(registry, subject):
+    """Only the right cartilages 3-5 in view (renamed 8-10, as a CT of the costal margin
+    names them): the spaces between consecutive cartilages in view are planned, each in the
+    gap between its two cartilages; a template with no such pair is refused in one line."""
+    template, _, _ = subject
+    cloud = front_face(template.get("gt_cartilage_surface").data)
+    names, labels = label_names(cloud), np.asarray(cloud.point_data["label"])
+    rename = {"R3": "R8", "R4": "R9", "R5": "R10"}
+    keep = np.isin(labels, [v for v, n in names.items() if n in rename])
+    partial = labelled_points(
+        cloud.points[keep], labels[keep], {v: rename[n] for v, n in names.items() if n in rename}
+    )
+    path = _run(registry, "path.intercostal", {"cartilage_points": partial}, waypoints=2)
+    truth = template.get("gt_waypoints").data.by_id()
+    got = {w.id: w for w in path["waypoints"].waypoints}
+    assert sorted(got) == ["R89-1", "R89-2", "R910-1", "R910-2"]
+    for space, true_space in (("8-9", "3-4"), ("9-10", "4-5")):
+        mine = np.array([w.position for w in got.values() if w.space == space])
+        true = np.array(
+            [t.position for t in truth.values() if t.space == true_space and t.side == "R"]
+        )
+        assert np.abs(mine[:, 2].mean() - true[:, 2].mean()) < 6.0  # between the same two bones
+    lone = labelled_points(
+        cloud.points[keep][:500], labels[keep][:500], {int(labels[keep][0]): "R8"}
+    )
+    with pytest.raises(RibpathError, match="no intercostal space in view") as err:
+        _run(registry, "path.intercostal", {"cartilage_points": lone})
+    assert "\n" not in str(err.value)
+
+
 def _transfer(registry, template, patient, transform, fixed=None):
     return _run(
         registry,
