@@ -102,7 +102,7 @@ def cmd_run(args: argparse.Namespace, registry: Registry) -> int:
     template = load_template(args.template, args.template_labels, args.series)
     import_scene(scene, template, prefix_ground_truth="template_")
     if args.patient:
-        import_scene(scene, load_patient(args.patient))
+        import_scene(scene, load_patient(args.patient, args.config, args.reference))
     config = apply_overrides(load_pipeline(args.pipeline), args.set, swaps)
     runner = Runner(registry, config, until=args.until)
     out = FsPath(args.output)
@@ -281,7 +281,9 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
 
     p = commands.add("run", "run the chain on a template and a patient", cmd_run)
     p.add_argument("--template", required=True, help="scene folder, CT file or DICOM folder")
-    p.add_argument("--patient", help="scene folder or .seq.mha sweep")
+    p.add_argument(
+        "--patient", help="scene folder or PLUS recording (.igs.mha/.seq.mha, .mhd, .seq.nrrd)"
+    )
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--pipeline", help="pipeline TOML (default: the shipped one)")
     p.add_argument("--registration", help="registration method id")
@@ -294,6 +296,12 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
         "of masks, or a Slicer .seg.nrrd (used by ct.labelmap)",
     )
     p.add_argument("--series", metavar="UID", help="DICOM series of the template to read")
+    p.add_argument(
+        "--config", metavar="XML", help="PLUS configuration of the patient recording (calibration)"
+    )
+    p.add_argument(
+        "--reference", default="Reference", help="reference frame of the recording (PLUS's)"
+    )
     p.add_argument("--until", help="stop after this stage")
     p.add_argument("--set", action="append", default=[], metavar="STEP.PARAM=VALUE")
     p.add_argument("--json", metavar="FILE", help="write a summary JSON")

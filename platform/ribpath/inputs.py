@@ -10,7 +10,9 @@ import pyvista as pv
 import SimpleITK as sitk
 
 from ribpath.errors import RibpathError, SceneError
-from ribpath.scene import Node, Scene, read_sequence_metafile
+from ribpath.plus import PLUS_SUFFIXES, is_plus_file, read_recording
+from ribpath.scene import Node, Scene
+from ribpath.scene.storage import validate
 
 CT_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
 
@@ -270,14 +272,21 @@ def load_template(
     return scene
 
 
-def load_patient(path: str | FsPath) -> Scene:
-    """A patient scene folder, or a PLUS ``.seq.mha`` sweep wrapped as node ``sweep``."""
+def load_patient(
+    path: str | FsPath, config: str | FsPath | None = None, reference: str = "Reference"
+) -> Scene:
+    """A patient scene folder, or a PLUS recording (``.igs.mha``/``.seq.mha``, ``.mhd``, Slicer
+    ``.seq.nrrd``; calibration from the PLUS ``config``) wrapped as node ``sweep``."""
     p = FsPath(path)
     if (p / "scene.json").is_file():
         return Scene.load(p)
-    if p.is_file() and p.name.endswith((".seq.mha", ".mha")):
+    if is_plus_file(p):
+        rec = read_recording(p, config, reference)
+        sweep = rec.to_sweep()
+        meta = {"source": str(p), "skipped_frames": rec.skipped, "reference": reference}
         try:
-            return Scene([Node("sweep", "sweep", read_sequence_metafile(p), "patient")])
+            validate("sweep", sweep, meta)
         except RibpathError as exc:
             raise SceneError(f"{p}: {exc}") from None
-    raise SceneError(f"{p}: not a scene folder or a .seq.mha sweep")
+        return Scene([Node("sweep", "sweep", sweep, "patient", meta)])
+    raise SceneError(f"{p}: not a scene folder or a PLUS recording ({', '.join(PLUS_SUFFIXES)})")

@@ -230,3 +230,18 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
             figures=[volume_slices(scene.get("us_volume").data, scene.get("us_points").data)],
         )
     ]
+
+
+@hookimpl
+def ribpath_cli(commands: Any) -> None:
+    from .plus_volume import command
+
+    p = commands.add(
+        "compound",
+        "compound the B-mode frames of a tracked recording into a volume, as PLUS does",
+        command,
+    )
+    p.add_argument("sweep", help="PLUS recording (.igs.mha/.seq.mha, .mhd, .seq.nrrd)")
+    p.add_argument("--config", help="PLUS configuration XML (calibration, VolumeReconstruction)")
+    p.add_argument("--reference", default="Reference", help="reference frame (PLUS: Reference)")
+    p.add_argument("-o", "--output", required=True, help="output volume (.mha)")

@@ -157,6 +157,14 @@ def build_cloud(
 ) -> tuple[pv.PolyData, CloudReport]:
     """P_us with labels left / right / sternum, and what the cleaning removed."""
     raw = surface_points(vol, spacing_mm, seed, up)
+    if len(raw) == 0:
+        frames = int((vol.cartilage_hits > 0).any(axis=(1, 2)).sum())
+        raise DataError(
+            "compounding: no cartilage surface in the compounded masks (no frame was "
+            "segmented as cartilage)"
+            if frames == 0
+            else "compounding: the cartilage masks compounded to no surface"
+        )
     pts, clusters, removed, dropped, kept = clean(raw, eps, min_samples, min_cluster)
     sides = split_sides(pts, clusters, left_dir)
     parts, labels = [pts], [sides]
