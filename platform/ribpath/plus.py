@@ -25,6 +25,7 @@ import numpy as np
 
 from ribpath.errors import SceneError
 from ribpath.scene import Sweep
+from ribpath.scene.storage import POSE_SPACE, STANDARD_KEYS
 
 TRANSFORM = re.compile(r"^Seq_Frame(\d+)_(\w+?)To(\w+?)Transform$")
 RIGID_TOL = 1e-3  # tracker poses: |R R^T - I| and |det R - 1| at most this
@@ -298,6 +299,8 @@ def read_recording(
         for key, inverse in chain:
             m = edges[key]
             total = (np.linalg.inv(m) if inverse else m) @ total
+        if header.get(POSE_SPACE) == "RAS":
+            total = np.diag([-1.0, -1.0, 1.0, 1.0]) @ total  # ribpath's own file: back to LPS
         affines.append(total)
         keep.append(i)
         stamps.append(float(header.get(tag + "Timestamp", i)))
@@ -306,7 +309,7 @@ def read_recording(
     meta = {
         k: v
         for k, v in header.items()
-        if not k.startswith("Seq_Frame") and k not in ("ElementDataFile", "CompressedDataSize")
+        if not k.startswith("Seq_Frame") and k not in STANDARD_KEYS | {"CompressedDataSize"}
     }
     return Recording(frames[keep], np.array(affines), np.array(stamps), reference, skipped, meta)
 

@@ -54,7 +54,9 @@ def simulate_sweep(
         labels = label_frames(anatomy, probe, acq.image_to_body[part])
         images[part] = bmode(labels, probe, settings, rng)
         masks[part], classes[part] = masks_and_classes(labels, probe)
-    i2p = " ".join(repr(float(v)) for v in probe.image_to_probe().ravel())
+    # PLUS's ImageToProbe maps pixel indices to probe millimetres, so the spacing sits in it
+    pixels = probe.image_to_probe() @ np.diag([*probe.spacing, 1.0, 1.0])
+    i2p = " ".join(repr(float(v)) for v in pixels.ravel())
     meta = {
         "ImageToProbeTransform": i2p,
         "ribpath_Probe": f"linear {probe.aperture_mm} mm, {probe.frequency_mhz} MHz, "

@@ -46,18 +46,28 @@ def test_files_open_with_independent_readers(scene, tmp_path):
     reader.SetFileName(str(root / "cartilage_points.vtp"))
     reader.Update()
     assert reader.GetOutput().GetNumberOfPoints() == 200
+    # ITK and Slicer read a transform file as the resampling direction: patient -> template
     t = sitk.ReadTransform(str(root / "alignment.tfm"))
-    moved = np.array(t.TransformPoint((1.0, 2.0, 3.0)))
-    expected = scene.get("alignment").data.apply(np.array([[1.0, 2.0, 3.0]]))[0]
-    assert np.allclose(moved, expected)
+    template_point = np.array([1.0, 2.0, 3.0])
+    patient_point = scene.get("alignment").data.apply(template_point[None])[0]
+    assert np.allclose(t.TransformPoint(patient_point.tolist()), template_point)
     seq = sitk.ReadImage(str(root / "sweep.seq.mha"))
     assert seq.GetSize() == (32, 24, 5)
     assert np.array_equal(sitk.GetArrayFromImage(seq), scene.get("sweep").data.frames)
     m = np.array(seq.GetMetaData("Seq_Frame0002_ImageToReferenceTransform").split(), float)
-    pose = scene.get("sweep").data.image_to_reference[2]
-    assert np.allclose(m.reshape(4, 4)[:3, 0], pose[:3, 0] * 0.12)  # PLUS: pixel -> mm
+    sweep = scene.get("sweep").data
+    # as Slicer reads it: pixel indices -> RAS mm; LPS is RAS with x and y negated
+    ras = m.reshape(4, 4) @ np.array([7.0, 5.0, 0.0, 1.0])
+    lps = sweep.pixel_to_reference(2, np.array([5.0]), np.array([7.0]))[0]
+    assert np.allclose(ras[:3] * [-1, -1, 1], lps)
     field = sitk.ReadImage(str(root / "transform.nii.gz"))
     assert field.GetNumberOfComponentsPerPixel() == 3
+    assert nibabel.load(root / "transform.nii.gz").header["intent_code"] == 1006  # Slicer's
+    itk = sitk.DisplacementFieldTransform(sitk.Cast(field, sitk.sitkVectorFloat64))
+    points = np.array([[0.0, 0.0, 0.0], [20.0, -10.0, 15.0], [-30.0, 25.0, -5.0]])
+    moved = scene.get("transform").data.apply(points)
+    back = np.array([itk.TransformPoint(p.tolist()) for p in moved])
+    assert np.abs(back - points).max() < 0.05  # the template points, under ITK's convention
     markups = json.loads((root / "template_waypoints.mrk.json").read_text())
     assert markups["markups"][0]["coordinateSystem"] == "LPS"
     assert len(markups["markups"][0]["controlPoints"]) == 4

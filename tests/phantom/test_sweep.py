@@ -34,7 +34,9 @@ def test_sweep_is_a_tracked_sequence_with_masks_on_the_same_poses(patient, tmp_p
     assert np.all(np.diff(sweep.timestamps) > 0)
     assert set(np.unique(masks.frames)) <= {0, 1, 2, 3}
     i2p = np.array(sweep.meta["ImageToProbeTransform"].split(), float).reshape(4, 4)
-    assert np.allclose(i2p[:3, :3] @ i2p[:3, :3].T, np.eye(3))
+    sx, sy = sweep.spacing  # PLUS's convention: pixel indices -> probe mm
+    gram = i2p[:3, :3].T @ i2p[:3, :3]  # orthogonal columns scaled by the pixel spacing
+    assert np.allclose(gram, np.diag([sx**2, sy**2, 1.0]))
     patient.save(tmp_path / "p")
     back = Scene.load(tmp_path / "p").get("sweep").data
     assert np.array_equal(back.frames, sweep.frames)
@@ -174,3 +176,26 @@ def test_lateral_lines_image_cartilages_2_to_5_to_their_lateral_ends(seed):
             order = np.argsort(xz[:, 0])
             gaps.append(np.abs(z - np.interp(x, xz[order, 0], xz[order, 1])))
         assert np.all(np.min(gaps, axis=0) < half_view), name
+
+
+def test_the_saved_sweep_read_as_slicer_reads_it_lands_on_the_true_cartilage(patient, tmp_path):
+    """Slicer takes a sequence file's ImageToReference as pixel indices -> RAS: the cartilage
+    pixels of the true masks, placed that way and turned to LPS, lie on the true surface."""
+    import SimpleITK as sitk
+    from scipy.spatial import cKDTree
+
+    root = patient.save(tmp_path / "p")
+    seq = sitk.ImageFileReader()
+    seq.SetFileName(str(root / "gt_sweep_masks.seq.mha"))
+    seq.ReadImageInformation()
+    masks = patient.get("gt_sweep_masks").data
+    surface = cKDTree(patient.get("gt_cartilage_surface").data.points)
+    frames = [i for i in range(masks.n_frames) if (masks.frames[i] == 3).sum() > 50][:5]
+    assert frames
+    for i in frames:
+        m = np.array(seq.GetMetaData(f"Seq_Frame{i:04d}_ImageToReferenceTransform").split(), float)
+        rows, cols = np.nonzero(masks.frames[i] == 3)
+        pix = np.stack([cols, rows, np.zeros_like(rows), np.ones_like(rows)]).astype(float)
+        ras = (m.reshape(4, 4) @ pix)[:3].T
+        gap, _ = surface.query(ras * [-1, -1, 1])  # RAS -> LPS
+        assert np.median(gap) < 2.0, i

@@ -24,7 +24,7 @@ from ribpath.scene import storage
 from ribpath.scene.node import FRAMES, KINDS, Node, Provenance
 
 FORMAT_NAME = "ribpath-scene"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: transform files in ITK's resampling direction
 MANIFEST = "scene.json"
 NODE_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 

@@ -249,10 +249,17 @@ def _read_polydata(path: FsPath, sidecars: dict[str, FsPath]) -> pv.PolyData:
 # ---------------------------------------------------------------- PLUS sequence metafile
 
 
+LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
+POSE_SPACE = "ribpath_PoseSpace"  # the space the per-frame poses map into (RAS: Slicer's)
+
+
 def _write_sweep(sweep: Sweep, path: FsPath) -> dict[str, FsPath]:
+    """A PLUS sequence metafile. Poses map pixel indices (PLUS's convention, so the spacing
+    sits in them) into the reference frame in RAS, which is how 3D Slicer reads a sequence
+    file's transforms; ``ribpath_PoseSpace = RAS`` says so, and ribpath turns them back."""
     n, h, w = sweep.frames.shape
     sx, sy = sweep.spacing
-    scale = np.diag([sx, sy, 1.0, 1.0])  # PLUS maps pixel indices, so spacing sits in the pose
+    scale = np.diag([sx, sy, 1.0, 1.0])
     payload = zlib.compress(np.ascontiguousarray(sweep.frames).tobytes(), 1)
     lines = [
         "ObjectType = Image",
@@ -270,13 +277,14 @@ def _write_sweep(sweep: Sweep, path: FsPath) -> dict[str, FsPath]:
         "UltrasoundImageOrientation = MF",
         "UltrasoundImageType = BRIGHTNESS",
         f"ribpath_PixelSpacing = {float(sx)!r} {float(sy)!r}",
+        f"{POSE_SPACE} = RAS",
     ]
     for key, value in sorted(sweep.meta.items()):
         if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", key) or "\n" in str(value):
             raise DataError(f"sweep meta key {key!r} cannot be stored in a metafile header")
         lines.append(f"{key} = {value}")
     for i in range(n):
-        m = (sweep.image_to_reference[i] @ scale).ravel()
+        m = (LPS_TO_RAS @ sweep.image_to_reference[i] @ scale).ravel()
         lines.append(f"Seq_Frame{i:04d}_FrameNumber = {i}")
         lines.append(
             f"Seq_Frame{i:04d}_ImageToReferenceTransform = " + " ".join(repr(float(v)) for v in m)
@@ -291,7 +299,7 @@ def _write_sweep(sweep: Sweep, path: FsPath) -> dict[str, FsPath]:
     return {}
 
 
-_STANDARD_KEYS = {
+STANDARD_KEYS = {
     "ObjectType",
     "NDims",
     "AnatomicalOrientation",
@@ -307,6 +315,7 @@ _STANDARD_KEYS = {
     "UltrasoundImageOrientation",
     "UltrasoundImageType",
     "ribpath_PixelSpacing",
+    POSE_SPACE,
     "ElementDataFile",
     "Offset",
     "TransformMatrix",
@@ -357,6 +366,8 @@ def read_sequence_metafile(path: FsPath) -> Sweep:
         raise SceneError(f"{path.name}: metafile header lacks {exc.args[0]}") from None
     except (ValueError, zlib.error) as exc:
         raise SceneError(f"{path.name}: malformed metafile: {exc}") from None
+    if header.get(POSE_SPACE) == "RAS":
+        poses = LPS_TO_RAS @ poses
     if "ribpath_PixelSpacing" in header:
         sx, sy = (float(v) for v in header["ribpath_PixelSpacing"].split())
     else:
@@ -366,7 +377,7 @@ def read_sequence_metafile(path: FsPath) -> Sweep:
     if np.allclose(poses[:, :3, 2], 0):  # PLUS often stores a zero third column
         poses[:, :3, 2] = np.cross(poses[:, :3, 0], poses[:, :3, 1])
     meta = {
-        k: v for k, v in header.items() if k not in _STANDARD_KEYS and not k.startswith("Seq_Frame")
+        k: v for k, v in header.items() if k not in STANDARD_KEYS and not k.startswith("Seq_Frame")
     }
     return Sweep(
         frames=frames, image_to_reference=poses, timestamps=stamps, spacing=(sx, sy), meta=meta
@@ -391,24 +402,53 @@ def write_npz(arrays: dict[str, np.ndarray], path: FsPath) -> None:
             )
 
 
+def write_itk_displacement(field: sitk.Image, path: FsPath) -> None:
+    """A displacement field as ITK and 3D Slicer read one: NIfTI intent 1006 (displacement
+    vectors), vectors and grid in RAS as NIfTI stores them (ITK turns both back to LPS on
+    reading); gzip with no time stamp, so the same field gives the same bytes."""
+    import gzip
+
+    import nibabel as nib
+
+    arr = sitk.GetArrayFromImage(field).astype(np.float64)  # (z, y, x, 3), LPS vectors
+    data = arr.transpose(2, 1, 0, 3)[:, :, :, None, :] * np.array([-1.0, -1.0, 1.0])
+    d = np.array(field.GetDirection()).reshape(3, 3) * np.array(field.GetSpacing())
+    affine = np.eye(4)
+    affine[:3, :3] = np.diag([-1.0, -1.0, 1.0]) @ d
+    affine[:3, 3] = np.array([-1.0, -1.0, 1.0]) * np.array(field.GetOrigin())
+    img = nib.Nifti1Image(data, affine)
+    img.header.set_intent(1006)  # NIFTI_INTENT_DISPVECT
+    img.header.set_xyzt_units("mm")
+    img.header.set_qform(affine, code=1)
+    img.header.set_sform(affine, code=1)
+    path.write_bytes(gzip.compress(img.to_bytes(), mtime=0))
+
+
 def _write_transform(
     t: LinearTransform | DisplacementFieldTransform, path: FsPath
 ) -> dict[str, FsPath]:
+    """ITK and Slicer read a transform file in the resampling direction (fixed -> moving),
+    so the main file holds the inverse of the point map (patient -> template); the point map
+    itself (template -> patient) travels in a sidecar named for it, read back exactly."""
     if isinstance(t, LinearTransform):
-        sitk.WriteTransform(t.to_sitk(), str(path))
+        sitk.WriteTransform(t.inverse().to_sitk(), str(path))
         return {}
-    sitk.WriteImage(t.field, str(path), useCompression=True)
+    write_itk_displacement(t.resampling_field(), path)
+    points = path.with_name(path.name.replace(".nii.gz", "") + ".points.nii.gz")
+    sitk.WriteImage(t.field, str(points), useCompression=True)
     native = path.with_name(path.name + ".native.npz")
     write_npz(t.native, native)
-    return {"native": native}
+    return {"points": points, "native": native}
 
 
 def _read_transform(
     path: FsPath, sidecars: dict[str, FsPath]
 ) -> LinearTransform | DisplacementFieldTransform:
     if path.name.endswith(".tfm"):
-        return LinearTransform.from_sitk(sitk.ReadTransform(str(path)))
-    field = _read_image(path, {})
+        return LinearTransform.from_sitk(sitk.ReadTransform(str(path))).inverse()
+    if "points" not in sidecars:
+        raise SceneError(f"{path.name}: displacement field without its point-map sidecar")
+    field = _read_image(sidecars["points"], {})
     native: dict[str, np.ndarray] = {}
     if "native" in sidecars:
         with np.load(sidecars["native"], allow_pickle=False) as npz:

@@ -138,3 +138,41 @@ class DisplacementFieldTransform:
     def apply(self, points: np.ndarray) -> np.ndarray:
         pts = _as_points(points)
         return pts + self.displacement(pts)
+
+    def resampling_field(self, max_voxels: int = 1_000_000) -> sitk.Image:
+        """The inverse map as a displacement field on a grid over the mapped region: at each
+        point y of the moved (fixed) space, the displacement to the point x that this
+        transform moves onto y. That is ITK's and Slicer's reading of a displacement field
+        file (the resampling direction, fixed -> moving).
+
+        x is found by a fixed-point iteration preconditioned with the map's best affine fit,
+        x <- x - A^-1 (f(x) - y), which converges in a few steps for the near-affine maps a
+        registration gives."""
+        spacing = np.array(self.field.GetSpacing())
+        size = np.array(self.field.GetSize())
+        origin = np.array(self.field.GetOrigin())
+        direction = np.array(self.field.GetDirection()).reshape(3, 3)
+        zz, yy, xx = np.meshgrid(*(np.arange(n) for n in size[::-1]), indexing="ij")
+        idx = np.stack([xx, yy, zz], axis=-1).reshape(-1, 3).astype(float)
+        src = origin + (idx * spacing) @ direction.T
+        dst = self.apply(src)
+        design = np.column_stack([src, np.ones(len(src))])
+        coef = np.linalg.lstsq(design, dst, rcond=None)[0]  # dst ~ src @ A.T + b
+        a_inv, b = np.linalg.inv(coef[:3].T), coef[3]
+        lo, hi = dst.min(axis=0), dst.max(axis=0)
+        step = float(spacing.min())
+        while np.prod(np.ceil((hi - lo) / step) + 1) > max_voxels:
+            step *= 1.25
+        n_out = (np.ceil((hi - lo) / step) + 1).astype(int)
+        zz, yy, xx = np.meshgrid(*(np.arange(n) for n in n_out[::-1]), indexing="ij")
+        y = lo + np.stack([xx, yy, zz], axis=-1).reshape(-1, 3) * step
+        x = (y - b) @ a_inv.T
+        for _ in range(50):
+            r = self.apply(x) - y
+            if np.abs(r).max() < 1e-3:
+                break
+            x -= r @ a_inv.T
+        img = sitk.GetImageFromArray((x - y).reshape(*n_out[::-1], 3), isVector=True)
+        img.SetOrigin(lo.tolist())
+        img.SetSpacing([step] * 3)
+        return img
