@@ -120,17 +120,18 @@ def cmd_run(args: argparse.Namespace, registry: Registry) -> int:
 
 
 def cmd_register(args: argparse.Namespace, registry: Registry) -> int:
-    from ribpath.inputs import read_points
+    from ribpath.inputs import read_initial, read_points
     from ribpath.pipeline import jsonable, parse_sets
     from ribpath.scene import Node, Provenance, Scene
 
     method = registry.method(args.method, stage="registration")
     params = registry.make_params(method, parse_sets(args.set), "register")
     moving, fixed = read_points(args.moving), read_points(args.fixed)
+    inputs = {"moving": moving, "fixed": fixed}
+    if args.initial:
+        inputs["initial"] = read_initial(args.initial)
     with console.status(f"registering with {method.id}"):
-        out, seconds = registry.run_method(
-            method, {"moving": moving, "fixed": fixed}, params, "register"
-        )
+        out, seconds = registry.run_method(method, inputs, params, "register")
     prov = Provenance.of(method, params, seconds, ["moving", "fixed"])
     meta = {"from": "template", "to": "patient"}
     scene = Scene(
@@ -313,6 +314,12 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
     p.add_argument("fixed", help="fixed points (.vtp/.ply/.txt/.npy)")
     p.add_argument("--method", required=True, help="registration method id")
     p.add_argument("-o", "--output", required=True, help="output scene folder")
+    p.add_argument(
+        "--initial",
+        metavar="TRANSFORM",
+        help="known starting pose: an ITK/Slicer linear transform file (resampling direction, "
+        "fixed -> moving, as ITK and Slicer write it)",
+    )
     p.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE")
     p.add_argument("--json", metavar="FILE", help="write a summary JSON")
 

@@ -11,7 +11,7 @@ import SimpleITK as sitk
 
 from ribpath.errors import RibpathError, SceneError
 from ribpath.plus import PLUS_SUFFIXES, is_plus_file, read_recording
-from ribpath.scene import Node, Scene
+from ribpath.scene import LinearTransform, Node, Scene
 from ribpath.scene.storage import validate
 
 CT_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
@@ -225,7 +225,7 @@ def read_points(path: str | FsPath) -> pv.PolyData:
         elif p.suffix == ".npy":
             arr = np.load(p, allow_pickle=False)
         elif p.suffix in (".vtp", ".ply", ".vtk", ".stl", ".obj"):
-            return pv.PolyData(pv.read(p).points.astype(float))
+            return _polydata_points(p)
         else:
             raise SceneError(f"{p}: unknown point file type (use .vtp, .ply, .txt or .npy)")
     except (ValueError, OSError) as exc:
@@ -237,6 +237,42 @@ def read_points(path: str | FsPath) -> pv.PolyData:
     if not np.all(np.isfinite(arr)):
         raise SceneError(f"{p}: coordinates hold NaN or infinite values")
     return pv.PolyData(arr.astype(float))
+
+
+def _polydata_points(p: FsPath) -> pv.PolyData:
+    """The points of a VTK-readable file, in LPS (a ``.vtp``'s ``SPACE`` field honoured), with
+    its ``label`` array and names when it carries them (labelled clouds, as ribpath writes)."""
+    from ribpath.scene.storage import to_lps
+
+    data = pv.read(p)
+    if data.n_points == 0:
+        raise SceneError(f"{p}: holds no points")
+    out = pv.PolyData(np.asarray(data.points, float))
+    if "SPACE" in data.field_data:
+        out.field_data["SPACE"] = data.field_data["SPACE"]
+    if "label" in data.point_data and "label_names" in data.field_data:
+        out.point_data["label"] = np.asarray(data.point_data["label"], np.int32)
+        out.field_data["label_names"] = data.field_data["label_names"]
+    out = to_lps(out, p)
+    if not np.all(np.isfinite(out.points)):
+        raise SceneError(f"{p}: coordinates hold NaN or infinite values")
+    return out
+
+
+def read_initial(path: str | FsPath) -> LinearTransform:
+    """A starting pose from an ITK/Slicer linear transform file. Such a file holds the
+    resampling direction (fixed -> moving, i.e. patient -> template), so the template ->
+    patient point map is its inverse, as ribpath's own transform files are read."""
+    p = FsPath(path)
+    if not p.is_file():
+        raise SceneError(f"{p}: no such file")
+    try:
+        return LinearTransform.from_sitk(sitk.ReadTransform(str(p))).inverse()
+    except RuntimeError as exc:
+        lines = str(exc).strip().splitlines()
+        raise SceneError(f"{p}: not an ITK transform file ({lines[-1] if lines else ''})") from None
+    except RibpathError as exc:
+        raise SceneError(f"{p}: {exc} (give a linear transform)") from None
 
 
 def import_scene(target: Scene, source: Scene, prefix_ground_truth: str = "") -> None:

@@ -221,10 +221,25 @@ def _read_image(path: FsPath, sidecars: dict[str, FsPath]) -> sitk.Image:
 # ---------------------------------------------------------------- points and meshes
 
 
+SPACE = "SPACE"  # 3D Slicer's field array naming a model file's coordinate system
+
+
 def _write_polydata(poly: pv.PolyData, path: FsPath) -> dict[str, FsPath]:
+    """VTK XML PolyData with the field array ``SPACE`` = ``LPS``, which 3D Slicer reads to
+    place the points (without it Slicer assumes its own RAS)."""
+    out = vtk.vtkPolyData()
+    out.ShallowCopy(poly)
+    fields = vtk.vtkFieldData()
+    fields.DeepCopy(poly.GetFieldData())
+    fields.RemoveArray(SPACE)
+    space = vtk.vtkStringArray()
+    space.SetName(SPACE)
+    space.InsertNextValue("LPS")
+    fields.AddArray(space)
+    out.SetFieldData(fields)
     writer = vtk.vtkXMLPolyDataWriter()
     writer.SetFileName(str(path))
-    writer.SetInputData(poly)
+    writer.SetInputData(out)
     writer.SetDataModeToBinary()
     writer.SetCompressorTypeToZLib()
     if not writer.Write():
@@ -243,7 +258,21 @@ def _read_polydata(path: FsPath, sidecars: dict[str, FsPath]) -> pv.PolyData:
     out = reader.GetOutput()
     if reader.GetErrorCode() or out is None or out.GetNumberOfPoints() == 0:
         raise SceneError(f"{path.name}: VTK could not read points from the file")
-    return pv.wrap(out)
+    return to_lps(pv.wrap(out), path)
+
+
+def to_lps(poly: pv.PolyData, path: FsPath) -> pv.PolyData:
+    """Points in LPS whatever ``SPACE`` the file names (RAS: x and y negated); the field
+    array itself is dropped, as it describes the file, not the data."""
+    space = "LPS"
+    if SPACE in poly.field_data:
+        space = str(poly.field_data[SPACE][0]).upper()
+        poly.field_data.remove(SPACE)
+    if space == "RAS":
+        poly.points = np.asarray(poly.points) * [-1.0, -1.0, 1.0]
+    elif space != "LPS":
+        raise SceneError(f"{path.name}: unknown SPACE {space!r} (LPS or RAS)")
+    return poly
 
 
 # ---------------------------------------------------------------- PLUS sequence metafile
@@ -459,11 +488,28 @@ def _read_transform(
 # ---------------------------------------------------------------- paths (Slicer markups)
 
 
+def _orientation(w: Waypoint) -> np.ndarray:
+    """A control point's orientation for Slicer (columns: x, y, z axes): z the probe's beam
+    direction, x along its aperture, y completing a right-handed frame."""
+    if w.direction is None:
+        return np.eye(3)
+    z = np.asarray(w.direction, float) / np.linalg.norm(w.direction)
+    x = np.asarray(w.attrs.get("aperture", [1.0, 0.0, 0.0]), float)
+    x = x - (x @ z) * z
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross(z, [0.0, 0.0, 1.0] if abs(z[2]) < 0.9 else [1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
 def _write_path(path_data: Path, path: FsPath) -> dict[str, FsPath]:
-    points = []
+    """Slicer markups: one Curve per side (a curve across both sides would cross the
+    sternum), the probe's direction in each control point's orientation."""
+    curves: dict[str, list[dict[str, Any]]] = {}
     for w in path_data.waypoints:
+        points = curves.setdefault(w.side, [])
         extra = {"side": w.side, "space": w.space, "safe": w.safe, "attrs": w.attrs}
-        orientation = np.eye(3)
+        orientation = _orientation(w)
         if w.direction is not None:
             extra["direction"] = [float(v) for v in w.direction]
         points.append(
@@ -484,9 +530,19 @@ def _write_path(path_data: Path, path: FsPath) -> dict[str, FsPath]:
         "markups": [
             {
                 "type": "Curve",
+                "name": f"path {side}" if side else "path",
                 "coordinateSystem": "LPS",
                 "coordinateUnits": "mm",
                 "controlPoints": points,
+            }
+            for side, points in curves.items()
+        ]
+        or [
+            {
+                "type": "Curve",
+                "coordinateSystem": "LPS",
+                "coordinateUnits": "mm",
+                "controlPoints": [],
             }
         ],
     }
@@ -497,11 +553,10 @@ def _write_path(path_data: Path, path: FsPath) -> dict[str, FsPath]:
 def _read_path(path: FsPath, sidecars: dict[str, FsPath]) -> Path:
     doc = json.loads(path.read_text())
     try:
-        markup = doc["markups"][0]
-        if markup.get("coordinateSystem", "LPS") != "LPS":
-            raise SceneError(f"{path.name}: only LPS markups are supported")
         waypoints = []
-        for cp in markup["controlPoints"]:
+        for markup, cp in ((m, cp) for m in doc["markups"] for cp in m["controlPoints"]):
+            if markup.get("coordinateSystem", "LPS") != "LPS":
+                raise SceneError(f"{path.name}: only LPS markups are supported")
             extra = json.loads(cp.get("description") or "{}")
             direction = extra.get("direction")
             waypoints.append(
