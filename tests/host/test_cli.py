@@ -85,9 +85,9 @@ def test_register_any_two_point_files(tmp_path):
 def test_bad_input_gives_one_line_and_nonzero_exit(tmp_path, args, message):
     import SimpleITK as sitk
 
-    sitk.WriteImage(
-        sitk.GetImageFromArray(np.zeros((4, 4, 4), np.int16)), str(tmp_path / "ct.nrrd")
-    )
+    ct = np.full((4, 4, 4), -1000, np.int16)  # a CT in HU: air and a bright voxel
+    ct[2, 2, 2] = 900
+    sitk.WriteImage(sitk.GetImageFromArray(ct), str(tmp_path / "ct.nrrd"))
     out = subprocess.run(
         [sys.executable, "-m", "ribpath.cli", *args],
         capture_output=True,

@@ -102,3 +102,17 @@ def test_register_takes_labelled_vtp_clouds_and_a_starting_pose_from_an_itk_file
     # and the transform we write moves a patient point back onto the template under ITK's rule
     itk = sitk.ReadTransform(str(out / "transform.tfm"))
     assert np.allclose(itk.TransformPoint(fixed[0].tolist()), moving[0], atol=1e-3)
+
+
+def test_a_label_map_has_a_slicer_colour_table_naming_every_value(tmp_path):
+    arr = np.zeros((4, 5, 6), np.uint8)
+    arr[1, 1:3, 2:4], arr[2, 3, 1] = 10, 17
+    img = sitk.GetImageFromArray(arr)
+    names = {"10": "cartilage_L2", "17": "cartilage_R5"}
+    root = Scene([Node("ct_labels", "labelmap", img, "template", {"labels": names})]).save(
+        tmp_path / "s"
+    )
+    rows = [r.split() for r in (root / "ct_labels.ctbl").read_text().splitlines() if r[:1] != "#"]
+    table = {int(r[0]): r[1] for r in rows}
+    assert table == {0: "background", 10: "cartilage_L2", 17: "cartilage_R5"}
+    assert all(len(r) == 6 and all(0 <= int(v) <= 255 for v in r[2:]) for r in rows)

@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ribpath.errors import DataError, SceneError
 from ribpath.scene import storage
+from ribpath.scene.data import attach_label_names
 from ribpath.scene.node import FRAMES, KINDS, Node, Provenance
 
 FORMAT_NAME = "ribpath-scene"
@@ -176,6 +177,8 @@ class Scene:
         name = storage.file_name(node.id, node.kind, node.data)
         reused = self._link_unchanged(node, name, tmp)
         if not reused:
+            if node.kind == "labelmap":  # the colour table beside it names every value
+                attach_label_names(node.data, node.meta.get("labels", {}))
             sidecars = storage.FORMATS[node.kind].write(node.data, tmp / name)
             node.sidecars = {
                 role: {"file": p.name, "sha256": sha256_file(p)} for role, p in sidecars.items()

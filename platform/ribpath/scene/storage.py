@@ -25,7 +25,7 @@ import SimpleITK as sitk
 import vtk
 
 from ribpath.errors import DataError, SceneError
-from ribpath.scene.data import Path, Sweep, Waypoint, label_names
+from ribpath.scene.data import Path, Sweep, Waypoint, label_names, labelmap_names
 from ribpath.scene.transforms import DisplacementFieldTransform, LinearTransform
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -183,6 +183,34 @@ def _validate_figure(png: Any, meta: dict[str, Any]) -> None:
 def _write_image(img: sitk.Image, path: FsPath) -> dict[str, FsPath]:
     sitk.WriteImage(img, str(path), useCompression=True)
     return {}
+
+
+# 3D Slicer colour-table rows for label maps: value, name, R G B A (0-255)
+_COLOURS = [
+    (230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48),
+    (145, 30, 180), (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212),
+    (0, 128, 128), (220, 190, 255), (170, 110, 40), (255, 250, 200), (128, 0, 0),
+    (170, 255, 195), (128, 128, 0), (255, 215, 180), (0, 0, 128), (128, 128, 128),
+]  # fmt: skip
+
+
+def _write_labelmap(img: sitk.Image, path: FsPath) -> dict[str, FsPath]:
+    """The label map as NIfTI, and beside it a 3D Slicer colour table (``.ctbl``: value,
+    name, colour), so a viewer shows each label by name."""
+    _write_image(img, path)
+    names = labelmap_names(img)
+    table = path.with_name(path.name.replace(".nii.gz", "") + ".ctbl")
+    rows = [
+        "# Color table file " + table.name,
+        f"# {len(names) + 1} values",
+        "0 background 0 0 0 0",
+    ]
+    for value in sorted(names):
+        r, g, b = _COLOURS[value % len(_COLOURS)]
+        name = re.sub(r"\s+", "_", str(names[value])) or f"label_{value}"
+        rows.append(f"{value} {name} {r} {g} {b} 255")
+    table.write_text("\n".join(rows) + "\n")
+    return {"colors": table}
 
 
 def check_nifti_complete(path: FsPath) -> None:
@@ -604,7 +632,7 @@ def _read_figure(path: FsPath, sidecars: dict[str, FsPath]) -> bytes:
 
 FORMATS: dict[str, KindFormat] = {
     "image": KindFormat(".nii.gz", _validate_image, _write_image, _read_image),
-    "labelmap": KindFormat(".nii.gz", _validate_labelmap, _write_image, _read_image),
+    "labelmap": KindFormat(".nii.gz", _validate_labelmap, _write_labelmap, _read_image),
     "points": KindFormat(
         ".vtp", lambda d, m: _validate_polydata(d, m, mesh=False), _write_polydata, _read_polydata
     ),
