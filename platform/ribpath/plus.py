@@ -25,7 +25,7 @@ import numpy as np
 
 from ribpath.errors import SceneError
 from ribpath.scene import Sweep
-from ribpath.scene.storage import POSE_SPACE, STANDARD_KEYS
+from ribpath.scene.storage import POSE_SPACE, STANDARD_KEYS, metafile_header
 
 TRANSFORM = re.compile(r"^Seq_Frame(\d+)_(\w+?)To(\w+?)Transform$")
 RIGID_TOL = 1e-3  # tracker poses: |R R^T - I| and |det R - 1| at most this
@@ -75,22 +75,7 @@ class Recording:
 
 def _metaimage(path: FsPath) -> tuple[dict[str, str], bytes]:
     raw = path.read_bytes()
-    header: dict[str, str] = {}
-    pos = 0
-    while True:
-        end = raw.find(b"\n", pos)
-        if end < 0:
-            raise SceneError(f"{path}: metafile header has no ElementDataFile line")
-        line = raw[pos:end].decode("latin-1").strip()
-        pos = end + 1
-        if not line:
-            continue
-        key, sep, value = line.partition("=")
-        if not sep:
-            raise SceneError(f"{path}: malformed metafile header line {line[:60]!r}")
-        header[key.strip()] = value.strip()
-        if key.strip() == "ElementDataFile":
-            break
+    header, pos = metafile_header(raw, str(path))
     where = header["ElementDataFile"]
     if where == "LOCAL":
         return header, raw[pos:]

@@ -381,25 +381,33 @@ STANDARD_KEYS = {
 }
 
 
-def read_sequence_metafile(path: FsPath) -> Sweep:
-    """Read a PLUS sequence metafile (``.seq.mha``, local uncompressed or zlib data)."""
-    raw = path.read_bytes()
+def metafile_header(raw: bytes, name: str) -> tuple[dict[str, str], int]:
+    """A MetaImage header's fields (up to and with ``ElementDataFile``) and where the data
+    starts; a line without ``=`` or no ``ElementDataFile`` is refused naming the file."""
     header: dict[str, str] = {}
     pos = 0
     while True:
         end = raw.find(b"\n", pos)
         if end < 0:
-            raise SceneError(f"{path.name}: metafile header has no 'ElementDataFile = LOCAL'")
+            raise SceneError(f"{name}: metafile header has no ElementDataFile line")
         line = raw[pos:end].decode("latin-1").strip()
         pos = end + 1
+        if not line:
+            continue
         key, sep, value = line.partition("=")
         if not sep:
-            raise SceneError(f"{path.name}: malformed metafile header line {line[:60]!r}")
+            raise SceneError(f"{name}: malformed metafile header line {line[:60]!r}")
         header[key.strip()] = value.strip()
         if key.strip() == "ElementDataFile":
-            if value.strip() != "LOCAL":
-                raise SceneError(f"{path.name}: only ElementDataFile = LOCAL is supported")
-            break
+            return header, pos
+
+
+def read_sequence_metafile(path: FsPath) -> Sweep:
+    """Read a PLUS sequence metafile (``.seq.mha``, local uncompressed or zlib data)."""
+    raw = path.read_bytes()
+    header, pos = metafile_header(raw, path.name)
+    if header["ElementDataFile"] != "LOCAL":
+        raise SceneError(f"{path.name}: only ElementDataFile = LOCAL is supported")
     try:
         w, h, n = (int(v) for v in header["DimSize"].split())
         if header.get("ElementType") != "MET_UCHAR" or header.get("NDims") != "3":
