@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_every_hookspec_has_a_section_in_the_plugin_guide():
-    guide = (ROOT / "docs" / "plugin-guide.md").read_text()
+    guide = (ROOT / "docs" / "plugin-guide.md").read_text(encoding="utf-8")
     headings = set(re.findall(r"^### `(\w+)`", guide, flags=re.M))
     specs = {
         n for n, f in inspect.getmembers(hookspecs, inspect.isfunction) if n.startswith("ribpath_")
@@ -34,5 +34,7 @@ def test_every_plugin_is_in_the_import_contracts_and_they_hold():
     entry_points = set(config["project"]["entry-points"]["ribpath"].values())
     assert plugins == entry_points, "every plugin package is registered as an entry point"
     lint = Path(sys.executable).with_name("lint-imports")
-    out = subprocess.run([str(lint)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [str(lint)], cwd=ROOT, capture_output=True, text=True, encoding="utf-8", timeout=300
+    )
     assert out.returncode == 0, out.stdout + out.stderr

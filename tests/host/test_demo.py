@@ -11,10 +11,11 @@ def test_demo_runs_and_writes_a_report(tmp_path):
         [sys.executable, "-m", "ribpath.cli", "demo", "-o", str(tmp_path / "d"), "--frames", "600"],
         capture_output=True,
         text=True,
+        encoding="utf-8",
         timeout=600,
     )
     assert out.returncode == 0, out.stderr
     assert "demo: mean path error" in out.stderr
-    report = (tmp_path / "d" / "report.html").read_text()
+    report = (tmp_path / "d" / "report.html").read_text(encoding="utf-8")
     assert "registration.icp" in report  # the installed methods
     assert "Evaluation against ground truth" in report

@@ -23,10 +23,11 @@ def _images(html: str) -> dict[str, np.ndarray]:
 
 def test_report_embeds_real_renders_that_differ_between_scenes(tmp_path):
     reg = Registry(only=set(), exclude=set())
-    a = write_report(make_scene(0), reg, tmp_path / "a.html").read_text()
+    a = write_report(make_scene(0), reg, tmp_path / "a.html").read_text(encoding="utf-8")
     b = build_report(make_scene(4), reg)
     ia, ib = _images(a), _images(b)
-    assert len(ia) == len(ib) == 5  # template 3-D view, CT, labels, sweep, figure
+    # template 3-D view, CT, labels, sweep, figure, and the CT extraction's slice overlay
+    assert len(ia) == len(ib) == 6
     key = "3-D view: template frame"
     view_a, view_b = ia[key][..., :3], ib[key][..., :3]
     assert view_a.std() > 0.02, "3-D view is blank"

@@ -171,14 +171,14 @@ def test_waypoints_next_to_a_branch_the_sweep_missed_are_unsupported(registry, s
         assert w.safe is not depends
 
 
-def test_planning_refuses_an_unlabelled_cloud_naming_the_plugin(registry, subject):
+def test_planning_refuses_a_cloud_with_no_space_in_view_naming_the_plugin(registry, subject):
     template, _, _ = subject
     cloud = labelled_points(
         np.asarray(template.get("gt_cartilage_surface").data.points)[:500],
         np.ones(500, int),
         {1: "L2"},
     )
-    with pytest.raises(RibpathError, match=r"ribpath_path.*no 'L3' label"):
+    with pytest.raises(RibpathError, match=r"ribpath_path.*no intercostal space in view.*L2"):
         _run(registry, "path.intercostal", {"cartilage_points": cloud})
 
 
