@@ -56,7 +56,8 @@ def _comparable(poly: Any, branches: tuple[int, ...]) -> tuple[np.ndarray, dict[
     crossed; so the sternum is cut to the cartilages' cranio-caudal extent (their second
     principal axis) before it weighs on the PCA frame. Branch labels (L2..R5) also count
     towards their side (``left``/``right``), which is all a compounded cloud can name; branches
-    numbered outside ``branches`` are left out.
+    numbered outside ``branches`` are left out, unless they are all the cloud has (a template
+    of the costal margin alone).
     """
     pts = np.asarray(poly.points, float)
     if "label" not in poly.point_data or "label_names" not in poly.field_data:
@@ -66,6 +67,8 @@ def _comparable(poly: Any, branches: tuple[int, ...]) -> tuple[np.ndarray, dict[
     sternum = np.isin(labels, [v for v, n in names.items() if n == "sternum"])
     other = [v for v, n in names.items() if n[1:].isdigit() and int(n[1:]) not in branches]
     keep = ~np.isin(labels, other)
+    if (keep & ~sternum).sum() < 10:  # a partial template (the costal margin only): use all
+        keep = np.ones(len(pts), bool)
     if sternum.any() and (~sternum).sum() >= 10:
         _, axes, _ = pca_frame(pts[~sternum])
         along = pts @ axes[1]

@@ -72,3 +72,20 @@ def test_tiny_or_broken_clouds_are_refused(registry):
         _align(registry, pv.PolyData(np.zeros((3, 3))), good)
     with pytest.raises(MethodError, match="NaN"):
         _align(registry, good, pv.PolyData(np.full((50, 3), np.nan)))
+
+
+def test_a_template_of_the_costal_margin_alone_is_aligned_on_the_branches_it_has(registry):
+    """A CT of the lower chest names only cartilages 6-12 (no sternum, none of 2-5): the
+    alignment uses the branches the template has instead of failing on an empty cloud."""
+    from tests.conftest import rotation
+
+    rng = np.random.default_rng(2)
+    pts = rng.normal(size=(600, 3)) * [45, 12, 25]
+    labels = (pts[:, 0] > 0).astype(int) + 1  # LPS: +x is the patient's left
+    moving = labelled_points(pts, labels, {1: "R7", 2: "L7"})
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = rotation(0, 0, 8), [12.0, -6.0, 9.0]
+    moved = pts @ pose[:3, :3].T + pose[:3, 3]
+    fixed = labelled_points(moved, labels, {1: "right", 2: "left"})
+    t = _align(registry, moving, fixed)["transform"]
+    assert np.abs(t.apply(pts) - moved).max() < 0.5
