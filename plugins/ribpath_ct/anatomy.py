@@ -40,11 +40,30 @@ def body_mask(smooth: np.ndarray) -> np.ndarray:
     return np.stack([ndimage.binary_fill_holes(s) for s in body])
 
 
+MAP_MM = 2.0  # depth and thickness maps need no finer grid than this (their limits are cm)
+
+
+def _on_coarse_grid(fn, mask: np.ndarray, h: float) -> np.ndarray:
+    """``fn(mask, h)`` computed on every ``MAP_MM`` grid point and spread back to the voxels
+    (nearest): eight times fewer voxels at a 1 mm working grid."""
+    step = max(1, round(MAP_MM / h))
+    if step == 1:
+        return fn(mask, h)
+    coarse = fn(mask[::step, ::step, ::step], h * step)
+    for axis, n in enumerate(mask.shape):
+        coarse = np.repeat(coarse, step, axis=axis).take(np.arange(n), axis=axis)
+    return coarse
+
+
 def depth_mm(body: np.ndarray, h: float) -> np.ndarray:
     """Distance (mm) of every body voxel from the skin. The field of view's top and bottom
     slices are not skin, so the volume is padded there with body before the transform."""
-    padded = np.pad(body, ((1, 1), (0, 0), (0, 0)), mode="edge")
-    return distance_mm(padded, h)[1:-1]
+
+    def depth(mask: np.ndarray, spacing: float) -> np.ndarray:
+        padded = np.pad(mask, ((1, 1), (0, 0), (0, 0)), mode="edge")
+        return distance_mm(padded, spacing)[1:-1]
+
+    return _on_coarse_grid(depth, body, h)
 
 
 def hysteresis(smooth: np.ndarray, high: float, low: float) -> np.ndarray:
@@ -62,10 +81,14 @@ def hysteresis(smooth: np.ndarray, high: float, low: float) -> np.ndarray:
 def thick_zone(mask: np.ndarray, radius_mm: float, h: float) -> np.ndarray:
     """The parts of ``mask`` a ball of ``radius_mm`` fits into (a morphological opening, done
     with two distance transforms): liver, heart, spleen and kidneys, never a cartilage."""
-    core = distance_mm(mask, h) > radius_mm
-    if not core.any():
-        return np.zeros(mask.shape, bool)
-    return distance_mm(~core, h) <= radius_mm
+
+    def opened(m: np.ndarray, spacing: float) -> np.ndarray:
+        core = distance_mm(m, spacing) > radius_mm
+        if not core.any():
+            return np.zeros(m.shape, bool)
+        return distance_mm(~core, spacing) <= radius_mm
+
+    return _on_coarse_grid(opened, mask, h)
 
 
 def anterior_half(body: np.ndarray) -> np.ndarray:
