@@ -12,7 +12,7 @@ import SimpleITK as sitk
 from ribpath.errors import RibpathError, SceneError
 from ribpath.plus import PLUS_SUFFIXES, is_plus_file, read_recording
 from ribpath.scene import LinearTransform, Node, Scene
-from ribpath.scene.storage import validate
+from ribpath.scene.storage import check_geometry, check_nifti_complete, validate
 
 CT_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
 
@@ -57,6 +57,8 @@ def read_ct(path: FsPath, series: str | None = None) -> sitk.Image:
             reader.SetFileNames(names)
             img = reader.Execute()
         else:
+            if path.name.lower().endswith((".nii", ".nii.gz")):
+                check_nifti_complete(path)
             img = sitk.ReadImage(str(path))
     except RuntimeError as exc:
         lines = str(exc).strip().splitlines()
@@ -80,19 +82,6 @@ def read_ct(path: FsPath, series: str | None = None) -> sitk.Image:
             "-1000 HU; rescale it to HU first)"
         )
     return img
-
-
-def check_geometry(img: sitk.Image, path: FsPath) -> None:
-    """Refuse spacing, origin or direction that ITK would silently replace or misuse."""
-    spacing, origin = np.array(img.GetSpacing()), np.array(img.GetOrigin())
-    d = img.GetDimension()
-    direction = np.array(img.GetDirection()).reshape(d, d)
-    if not (np.all(np.isfinite(spacing)) and np.all(spacing > 0) and np.all(spacing < 1e3)):
-        raise SceneError(f"{path}: voxel spacing {tuple(spacing)} is not finite and positive")
-    if not np.all(np.isfinite(origin)):
-        raise SceneError(f"{path}: origin {tuple(origin)} is not finite")
-    if not np.allclose(direction @ direction.T, np.eye(d), atol=1e-3):
-        raise SceneError(f"{path}: direction matrix is not orthonormal")
 
 
 LABEL_SUFFIXES = (".seg.nrrd", ".nii", ".nii.gz", ".nrrd", ".mha", ".mhd")
@@ -230,10 +219,9 @@ def read_points(path: str | FsPath) -> pv.PolyData:
             raise SceneError(f"{p}: unknown point file type (use .vtp, .ply, .txt or .npy)")
     except (ValueError, OSError) as exc:
         raise SceneError(f"{p}: cannot read points ({exc})") from None
-    if arr.ndim != 2 or arr.shape[1] not in (2, 3) or len(arr) == 0:
-        raise SceneError(f"{p}: expected N x 3 coordinates, got shape {arr.shape}")
-    if arr.shape[1] == 2:
-        arr = np.column_stack([arr, np.zeros(len(arr))])
+    if arr.ndim != 2 or arr.shape[1] != 3 or len(arr) == 0:
+        hint = " (planar points: add a z column)" if arr.ndim == 2 and arr.shape[1] == 2 else ""
+        raise SceneError(f"{p}: expected N x 3 coordinates, got shape {arr.shape}{hint}")
     if not np.all(np.isfinite(arr)):
         raise SceneError(f"{p}: coordinates hold NaN or infinite values")
     return pv.PolyData(arr.astype(float))

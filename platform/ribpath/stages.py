@@ -14,15 +14,31 @@ from typing import Any, Protocol, TypedDict
 
 import pyvista as pv
 import SimpleITK as sitk
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ribpath.scene import LinearTransform, Node, Path, Sweep, Transform
 
 
 class Params(BaseModel):
-    """Base of every method's parameters: unknown names are errors, values are checked."""
+    """Base of every method's parameters: unknown names are errors, values are checked;
+    NaN and infinity are refused, and so is a boolean where a number is asked for."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_bool_numbers(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for name, value in data.items():
+                field = cls.model_fields.get(name)
+                if (
+                    isinstance(value, bool)
+                    and field is not None
+                    and field.annotation in (int, float)
+                ):
+                    raise ValueError(f"{name}: expected a number, got {value}")
+        return data
+
     seed: int = Field(0, ge=0, description="seed for every random choice the method makes")
 
 

@@ -70,6 +70,12 @@ def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
             relative_fitness=1e-9, relative_rmse=p.relative_rmse, max_iteration=p.max_iterations
         ),
     )
+    if len(result.correspondence_set) == 0:
+        raise ValueError(
+            f"no point of the moving cloud came within max_correspondence_mm "
+            f"({p.max_correspondence_mm} mm) of the fixed cloud: give a starting pose "
+            "(--initial) or a larger max_correspondence_mm"
+        )
     transform = LinearTransform(np.asarray(result.transformation))
     moved = moving.copy()  # keeps labels and other point/field arrays
     moved.points = transform.apply(moving.points)

@@ -26,7 +26,10 @@ from ribpath.scene import DisplacementFieldTransform, LinearTransform
 
 class NicpParams(Params):
     stiffness: tuple[float, ...] = Field(
-        (20.0, 8.0, 3.0, 1.0, 0.5, 0.2), description="stiffness schedule, high (rigid) to low"
+        (20.0, 8.0, 3.0, 1.0, 0.5, 0.2),
+        min_length=1,
+        max_length=50,
+        description="stiffness schedule, high (rigid) to low",
     )
     steps_per_stiffness: int = Field(3, ge=1, le=50, description="correspondence updates each")
     neighbours: int = Field(8, ge=2, le=32, description="k of the template's kNN graph")

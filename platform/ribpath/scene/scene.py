@@ -78,6 +78,11 @@ def _inside(folder: FsPath, rel: str, manifest: FsPath) -> FsPath:
     return full
 
 
+def _no_constant(name: str) -> Any:
+    """JSON's NaN and Infinity are no numbers a scene may hold."""
+    raise ValueError(f"{name} is not a number a scene may hold")
+
+
 class Scene:
     """An ordered set of nodes, keyed by id, with free scene-level ``meta``."""
 
@@ -222,8 +227,8 @@ class Scene:
         if not manifest_path.is_file():
             raise SceneError(f"{root}: not a scene folder (no {MANIFEST})")
         try:
-            raw = json.loads(manifest_path.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raw = json.loads(manifest_path.read_text(encoding="utf-8"), parse_constant=_no_constant)
+        except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
             raise SceneError(f"{manifest_path}: malformed JSON ({exc})") from None
         if isinstance(raw, dict) and raw.get("format") != FORMAT_NAME:
             raise SceneError(f"{manifest_path}: not a ribpath scene (format {raw.get('format')!r})")

@@ -122,8 +122,8 @@ def _validate_sweep(sweep: Any, meta: dict[str, Any]) -> None:
         raise DataError(f"sweep has {n} frames but {np.size(ts)} timestamps")
     if not (np.all(np.isfinite(poses)) and np.all(np.isfinite(ts))):
         raise DataError("sweep poses or timestamps hold NaN or infinite values")
-    if np.any(np.diff(ts) < 0):
-        raise DataError("sweep timestamps are not in increasing order")
+    if np.any(np.diff(ts) <= 0):
+        raise DataError("sweep timestamps are not strictly increasing (missing or repeated)")
     if not np.allclose(poses[:, 3], [0, 0, 0, 1]):
         raise DataError("sweep pose matrices must have last row 0 0 0 1")
     r = poses[:, :3, :3]
@@ -214,7 +214,8 @@ def _write_labelmap(img: sitk.Image, path: FsPath) -> dict[str, FsPath]:
 
 
 def check_nifti_complete(path: FsPath) -> None:
-    """Refuse a truncated NIfTI: ITK reads a short file silently, filling the rest with zeros."""
+    """Refuse a truncated NIfTI (ITK reads a short file silently, filling the rest with zeros)
+    and one whose voxel spacing is zero, negative, NaN or absurd (ITK replaces it)."""
     opener = gzip.open if path.name.endswith(".gz") else open
     try:
         with opener(path, "rb") as fh:
@@ -225,6 +226,12 @@ def check_nifti_complete(path: FsPath) -> None:
             if struct.unpack(order + "i", header[:4])[0] != 348:
                 raise SceneError(f"{path.name}: not a NIfTI-1 file")
             dims = struct.unpack(order + "8h", header[40:56])
+            pixdim = np.array(struct.unpack(order + "8f", header[76:108]))[1 : min(dims[0], 3) + 1]
+            if not (np.all(np.isfinite(pixdim)) and np.all(pixdim > 0) and np.all(pixdim < 1e3)):
+                raise SceneError(  # ITK would put 1 mm in their place without a word
+                    f"{path.name}: voxel spacing {tuple(pixdim.tolist())} in the NIfTI header is "
+                    "not finite and positive"
+                )
             bitpix = struct.unpack(order + "h", header[72:74])[0]
             vox_offset = struct.unpack(order + "f", header[108:112])[0]
             count = int(np.prod([max(d, 1) for d in dims[1 : dims[0] + 1]], dtype=np.int64))
@@ -243,7 +250,22 @@ def _read_image(path: FsPath, sidecars: dict[str, FsPath]) -> sitk.Image:
     reader = sitk.ImageFileReader()
     reader.SetImageIO("NiftiImageIO")
     reader.SetFileName(str(path))
-    return reader.Execute()
+    img = reader.Execute()
+    check_geometry(img, path.name)
+    return img
+
+
+def check_geometry(img: sitk.Image, path: FsPath) -> None:
+    """Refuse spacing, origin or direction that ITK would silently replace or misuse."""
+    spacing, origin = np.array(img.GetSpacing()), np.array(img.GetOrigin())
+    d = img.GetDimension()
+    direction = np.array(img.GetDirection()).reshape(d, d)
+    if not (np.all(np.isfinite(spacing)) and np.all(spacing > 0) and np.all(spacing < 1e3)):
+        raise SceneError(f"{path}: voxel spacing {tuple(spacing)} is not finite and positive")
+    if not np.all(np.isfinite(origin)):
+        raise SceneError(f"{path}: origin {tuple(origin)} is not finite")
+    if not np.allclose(direction @ direction.T, np.eye(d), atol=1e-3):
+        raise SceneError(f"{path}: direction matrix is not orthonormal")
 
 
 # ---------------------------------------------------------------- points and meshes
@@ -414,7 +436,10 @@ def read_sequence_metafile(path: FsPath) -> Sweep:
             raise SceneError(f"{path.name}: sweep must be a 3-D MET_UCHAR image")
         data = raw[pos:]
         if header.get("CompressedData", "False") == "True":
-            data = zlib.decompress(data)
+            inflate = zlib.decompressobj()
+            data = inflate.decompress(data, w * h * n + 1)  # never more than the frames hold
+            if inflate.unconsumed_tail:
+                raise SceneError(f"{path.name}: pixel data inflates past {w * h * n} bytes")
         if len(data) != w * h * n:
             raise SceneError(
                 f"{path.name}: pixel data holds {len(data)} bytes, expected {w * h * n}"
