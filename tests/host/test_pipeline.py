@@ -59,7 +59,9 @@ def _config(tmp_path, text=PIPELINE):
 
 def test_steps_run_in_order_with_provenance_and_saved_scene(registry, tmp_path):
     scene = _scene()
-    config = apply_overrides(_config(tmp_path), ["ct_extraction.threshold_hu=800"])
+    # the two clouds are far apart: ICP needs a wide enough gate to find correspondences
+    sets = ["ct_extraction.threshold_hu=800", "registration.max_correspondence_mm=500"]
+    config = apply_overrides(_config(tmp_path), sets)
     records = Runner(registry, config).run(scene, tmp_path / "out")
     assert [r.step for r in records] == ["ct_extraction", "path_planning", "registration"]
     node = scene.get("cartilage_points")
