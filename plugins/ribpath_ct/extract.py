@@ -186,7 +186,7 @@ def extract(
         labels[crop] = part
     else:
         found, labels, diag = _cartilages_by_rib(
-            smooth, lab, keep, cage, small_bone, allowed, body, depth, p, h, rim
+            smooth, cage, small_bone, allowed, body, depth, p, h, rim
         )
     diag["sternum"] = "found" if st else "not in view"
     times["cartilage_s"] = time.perf_counter() - t
@@ -227,7 +227,17 @@ def extract(
     }
 
 
-def _cartilages_by_rib(smooth, lab, keep, cage, small_bone, allowed, body, depth, p, h, rim):
+def _candidates(smooth, bone, small_bone, allowed, p, h, rim):
+    """Connected components that may be cartilage: window voxels clear of bone's partial-volume
+    rim, and calcified foci, where the anatomy allows them; and the window itself."""
+    near_bone = ndimage.binary_dilation(bone, _ball(max(1, round(rim / h))))
+    window = (smooth >= p.cartilage_low_hu) & (smooth <= p.cartilage_high_hu)
+    cand = ((window & ~near_bone) | small_bone) & allowed
+    comp, _ = ndimage.label(ndimage.binary_opening(cand, _ball(1)))
+    return comp, window
+
+
+def _cartilages_by_rib(smooth, cage, small_bone, allowed, body, depth, p, h, rim):
     """With no sternum in view: cartilages are the thin, superficial components in the
     cartilage window that touch a rib, named by side and by the rib they leave. Ribs are
     counted on each side from the lowest one in view, taken as rib ``lowest_rib``."""
@@ -255,11 +265,7 @@ def _cartilages_by_rib(smooth, lab, keep, cage, small_bone, allowed, body, depth
             last = height[i]
             number[i] = p.lowest_rib - rank
         counted[side] = rank + 1
-    near_bone = ndimage.binary_dilation(cage, _ball(max(1, round(rim / h))))
-    window = (smooth >= p.cartilage_low_hu) & (smooth <= p.cartilage_high_hu)
-    cand = ((window & ~near_bone) | small_bone) & allowed
-    cand = ndimage.binary_opening(cand, _ball(1))
-    comp, _ = ndimage.label(cand)
+    comp, window = _candidates(smooth, cage, small_bone, allowed, p, h, rim)
     reach = _ball(max(1, round((CONTACT_MM + rim) / h)))
     zone = ndimage.binary_dilation(rib_lab > 0, reach)
     comp = _split_at_ribs(comp, zone, h)
@@ -319,11 +325,7 @@ def _anterior_box(sternum: np.ndarray, shape: tuple[int, ...], h: float) -> tupl
 
 def _cartilages(smooth, sternum, cage, small_bone, allowed, p, h, rim):
     """Cartilage components that bridge a rib and the sternum, numbered from the sternal angle."""
-    near_bone = ndimage.binary_dilation(cage | sternum, _ball(max(1, round(rim / h))))
-    window = (smooth >= p.cartilage_low_hu) & (smooth <= p.cartilage_high_hu)
-    cand = ((window & ~near_bone) | small_bone) & allowed
-    cand = ndimage.binary_opening(cand, _ball(1))
-    comp, _ = ndimage.label(cand)
+    comp, window = _candidates(smooth, cage | sternum, small_bone, allowed, p, h, rim)
     reach = _ball(max(1, round((CONTACT_MM + rim) / h)))
     st_zone = ndimage.binary_dilation(sternum, reach)
     cage_zone = ndimage.binary_dilation(cage, reach)
