@@ -13,7 +13,6 @@ PLUS's ``MF`` orientation, the one its calibration is defined for.
 
 from __future__ import annotations
 
-import gzip
 import re
 import xml.etree.ElementTree as ET
 import zlib
@@ -116,24 +115,28 @@ def _nrrd(path: FsPath) -> tuple[dict[str, str], bytes]:
     out["NDims"] = "3"
     encoding = header.get("encoding", "raw")
     if encoding in ("gzip", "gz"):
-        data = _inflate(gzip.decompress, data, path)
+        try:
+            w, h, n = (int(v) for v in sizes)
+        except ValueError:
+            raise SceneError(f"{path}: NRRD sizes {header['sizes']!r} are not integers") from None
+        data = _inflate(data, path, w * h * n, gz=True)
     elif encoding != "raw":
         raise SceneError(f"{path}: NRRD encoding {encoding!r} is not supported (raw, gzip)")
     out["CompressedData"] = "False"
     return out, data
 
 
-def _inflate(fn, data: bytes, path: FsPath) -> bytes:
+def _inflate(data: bytes, path: FsPath, limit: int, gz: bool = False) -> bytes:
+    """zlib (or gzip) data inflated to at most ``limit`` bytes: a payload that would grow past
+    what the header's frames hold is refused before it fills memory."""
     try:
-        if fn is gzip.decompress:
-            return gzip.decompress(data)
-        d = zlib.decompressobj()
-        out = d.decompress(data, MAX_PIXELS)
-        if d.unconsumed_tail:
-            raise SceneError(f"{path}: pixel data inflates past {MAX_PIXELS} bytes")
-        return out
-    except (OSError, zlib.error) as exc:
+        d = zlib.decompressobj(wbits=31 if gz else 15)
+        out = d.decompress(data, limit + 1)
+    except zlib.error as exc:
         raise SceneError(f"{path}: pixel data cannot be inflated ({exc})") from None
+    if len(out) > limit or d.unconsumed_tail:
+        raise SceneError(f"{path}: pixel data inflates past the {limit} bytes its frames hold")
+    return out
 
 
 def read_header_and_frames(path: FsPath) -> tuple[dict[str, str], np.ndarray]:
@@ -154,7 +157,7 @@ def read_header_and_frames(path: FsPath) -> tuple[dict[str, str], np.ndarray]:
     if min(w, h, n) <= 0 or w * h * n > MAX_PIXELS:
         raise SceneError(f"{path}: DimSize {w} {h} {n} is empty or too large")
     if header.get("CompressedData", "False") == "True":
-        data = _inflate(zlib.decompress, data, path)
+        data = _inflate(data, path, w * h * n)
     if len(data) < w * h * n:
         raise SceneError(f"{path}: pixel data holds {len(data)} bytes, expected {w * h * n}")
     frames = np.frombuffer(data[: w * h * n], dtype=np.uint8).reshape(n, h, w).copy()

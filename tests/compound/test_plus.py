@@ -117,3 +117,29 @@ def test_a_detached_mhd_recording_reads_like_the_local_one(tmp_path):
     a, b = read_recording(local), read_recording(tmp_path / "b.mhd")
     assert np.array_equal(a.frames, b.frames)
     assert np.allclose(a.pixel_to_reference, b.pixel_to_reference)
+
+
+def test_a_slicer_nrrd_sequence_reads_like_the_metafile(tmp_path):
+    """A ``.seq.nrrd`` (gzip data, per-frame fields as ``key:=value``) as Slicer's sequence
+    export writes one, and a gzip bomb in one refused."""
+    import gzip
+
+    sweep = make_sweep(3, seed=2)
+    n, h, w = sweep.frames.shape
+    scale = np.diag([*sweep.spacing, 1.0, 1.0])
+    lines = ["NRRD0004", "type: uint8", "dimension: 3", f"sizes: {w} {h} {n}", "encoding: gzip"]
+    for i in range(n):
+        m = (sweep.image_to_reference[i] @ scale).ravel()
+        lines.append(
+            f"Seq_Frame{i:04d}_ImageToReferenceTransform:=" + " ".join(str(float(v)) for v in m)
+        )
+        lines.append(f"Seq_Frame{i:04d}_Timestamp:={float(sweep.timestamps[i])}")
+    head = ("\n".join(lines) + "\n\n").encode()
+    path = tmp_path / "s.seq.nrrd"
+    path.write_bytes(head + gzip.compress(sweep.frames.tobytes(), mtime=0))
+    back = read_recording(path).to_sweep()
+    assert np.array_equal(back.frames, sweep.frames)
+    assert np.allclose(back.image_to_reference, sweep.image_to_reference, atol=1e-9)
+    path.write_bytes(head + gzip.compress(b"\0" * (n * h * w * 50), mtime=0))
+    with pytest.raises(SceneError, match="inflates past"):
+        read_recording(path)
