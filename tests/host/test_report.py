@@ -59,3 +59,14 @@ def test_plugin_sections_are_escaped_and_broken_ones_reported():
     )
     html2 = build_report(make_scene(), reg2)
     assert "plugin &#x27;bad&#x27; report section failed: RuntimeError: no luck" in html2
+
+
+def test_a_path_with_no_safe_waypoint_renders(tmp_path):
+    """Every waypoint flagged unsafe (a registration far off): the report still draws them."""
+    scene = make_scene()
+    for w in scene.get("template_waypoints").data.waypoints:
+        w.safe = False
+    html = build_report(scene, Registry(entry_points=False))
+    view = _images(html)["3-D view: template frame"][..., :3]
+    red = (view[..., 0] > 0.8) & (view[..., 1] < 0.3) & (view[..., 2] < 0.3)
+    assert red.sum() > 20  # the unsafe waypoints are there, in red

@@ -102,23 +102,20 @@ def _add_path(plotter: pv.Plotter, name: str, path: Path) -> None:
     pts = path.positions
     if len(pts) == 0:
         return
-    safe = [w.safe is not False for w in path.waypoints]
+    safe = np.array([w.safe is not False for w in path.waypoints])
     cloud = pv.PolyData(pts)
-    plotter.add_mesh(
-        cloud.extract_points(np.array(safe)),
-        color="#00a000",
-        point_size=12,
-        render_points_as_spheres=True,
-        label=f"{name} (safe)",
-    )
-    if not all(safe):
-        plotter.add_mesh(
-            cloud.extract_points(~np.array(safe)),
-            color="#ff0000",
-            point_size=14,
-            render_points_as_spheres=True,
-            label=f"{name} (unsafe)",
-        )
+    for which, colour, size, word in (
+        (safe, "#00a000", 12, "safe"),
+        (~safe, "#ff0000", 14, "unsafe"),
+    ):
+        if which.any():  # any mix, none safe included
+            plotter.add_mesh(
+                cloud.extract_points(which),
+                color=colour,
+                point_size=size,
+                render_points_as_spheres=True,
+                label=f"{name} ({word})",
+            )
     if len(pts) > 1:
         plotter.add_mesh(pv.lines_from_points(pts), color="#006000", line_width=2)
 
