@@ -139,7 +139,7 @@ class DisplacementFieldTransform:
         pts = _as_points(points)
         return pts + self.displacement(pts)
 
-    def resampling_field(self, max_voxels: int = 1_000_000) -> sitk.Image:
+    def resampling_field(self, max_voxels: int = 300_000) -> sitk.Image:
         """The inverse map as a displacement field on a grid over the mapped region: at each
         point y of the moved (fixed) space, the displacement to the point x that this
         transform moves onto y. That is ITK's and Slicer's reading of a displacement field
