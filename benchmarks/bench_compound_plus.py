@@ -15,6 +15,7 @@ from pathlib import Path
 
 import SimpleITK as sitk
 
+from ribpath.plus import read_recording
 from ribpath_compound.plus_volume import compare, compound_recording, write_volume
 
 
@@ -33,6 +34,8 @@ def main() -> None:
         out = Path(tmp) / "volume.mha"
         write_volume(volume, out)
         score = compare(sitk.ReadImage(str(out)), reference)
+    shear = read_recording(recording, config).to_sweep().meta["ribpath_ShearErrorMm"]
+    print(f"calibration shear left by the rigid pose the chain uses: {shear} mm at most")
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
         f"{info['frames']} frames, settings {info['settings']}"

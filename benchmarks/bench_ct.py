@@ -1,6 +1,6 @@
 """ct.threshold on phantom templates the method was not tuned on: accuracy and time per step.
 
-python benchmarks/bench_ct.py --seeds 101-110 [--spacing 1.0]
+python benchmarks/bench_ct.py --seeds 101-110 [--spacing 1.0] [--set PARAM=VALUE ...]
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import platform
 
 import numpy as np
 
-from ribpath.pipeline import run_source
+from ribpath.pipeline import parse_sets, run_source
 from ribpath.registry import Registry
 from ribpath.scene import attach_label_names
 
@@ -20,12 +20,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="101-110")
     ap.add_argument("--spacing", type=float, default=1.0)
+    ap.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE")
     args = ap.parse_args()
     a, _, b = args.seeds.partition("-")
     seeds = range(int(a), int(b or a) + 1)
     reg = Registry(only={"ribpath_phantom", "ribpath_ct"})
     method = reg.method("ct.threshold")
-    params = reg.make_params(method, {}, "bench")
+    params = reg.make_params(method, parse_sets(args.set), "bench")
     rows = []
     for seed in seeds:
         scene = run_source(reg, "phantom.template", {"seed": seed, "spacing_mm": args.spacing})

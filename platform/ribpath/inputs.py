@@ -18,6 +18,14 @@ CT_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
 
 
 MODALITY = "0008|0060"
+
+
+def _itk_error(path: FsPath, what: str, exc: RuntimeError) -> SceneError:
+    """ITK's multi-line exception folded into one line naming the file."""
+    lines = str(exc).strip().splitlines()
+    return SceneError(f"{path}: {what} ({lines[-1] if lines else ''})")
+
+
 SERIES_UID = "0020|000e"
 
 
@@ -61,10 +69,7 @@ def read_ct(path: FsPath, series: str | None = None) -> sitk.Image:
                 check_nifti_complete(path)
             img = sitk.ReadImage(str(path))
     except RuntimeError as exc:
-        lines = str(exc).strip().splitlines()
-        raise SceneError(
-            f"{path}: cannot read as a CT image ({lines[-1] if lines else ''})"
-        ) from None
+        raise _itk_error(path, "cannot read as a CT image", exc) from None
     if img.GetDimension() != 3 or img.GetNumberOfComponentsPerPixel() != 1 or 1 in img.GetSize():
         size = "x".join(map(str, img.GetSize()))
         raise SceneError(
@@ -106,10 +111,7 @@ def read_labelmap(path: str | FsPath) -> tuple[sitk.Image, dict[int, str]]:
             raise SceneError(f"{p}: not a label map ({', '.join(LABEL_SUFFIXES)} or a folder)")
         img = sitk.ReadImage(str(p))
     except RuntimeError as exc:
-        lines = str(exc).strip().splitlines()
-        raise SceneError(
-            f"{p}: cannot read as a label map ({lines[-1] if lines else ''})"
-        ) from None
+        raise _itk_error(p, "cannot read as a label map", exc) from None
     check_geometry(img, p)
     if p.name.lower().endswith(".seg.nrrd"):
         return _slicer_segmentation(img, p)
@@ -257,8 +259,7 @@ def read_initial(path: str | FsPath) -> LinearTransform:
     try:
         return LinearTransform.from_sitk(sitk.ReadTransform(str(p))).inverse()
     except RuntimeError as exc:
-        lines = str(exc).strip().splitlines()
-        raise SceneError(f"{p}: not an ITK transform file ({lines[-1] if lines else ''})") from None
+        raise _itk_error(p, "not an ITK transform file", exc) from None
     except RibpathError as exc:
         raise SceneError(f"{p}: {exc} (give a linear transform)") from None
 

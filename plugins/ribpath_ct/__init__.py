@@ -20,18 +20,12 @@ from .extract import extract
 from .labelmap import extract_labelmap
 
 
-class CtParams(Params):
-    bone_hu: float = Field(200.0, ge=100, le=1000, description="bone threshold (HU)")
-    cartilage_low_hu: float = Field(
-        80.0, ge=0, le=300, description="cartilage window, lower bound (HU, after smoothing)"
-    )
-    cartilage_high_hu: float = Field(
-        190.0, ge=50, le=600, description="cartilage window, upper bound (HU, after smoothing)"
-    )
+class SurfaceParams(Params):
+    """What both CT-extraction methods share: the working grid and how P_ct is sampled."""
+
     working_mm: float = Field(
         1.0, ge=0.5, le=3.0, description="isotropic working spacing the CT is resampled to (mm)"
     )
-    smoothing_mm: float = Field(0.8, ge=0, le=3, description="Gaussian smoothing sigma (mm)")
     point_spacing_mm: float = Field(
         1.0, ge=0.3, le=5, description="mean spacing of the Poisson-disk sampled points (mm)"
     )
@@ -45,6 +39,17 @@ class CtParams(Params):
     anterior: tuple[float, float, float] = Field(
         (0.0, -1.0, 0.0), description="towards the chest wall's front in the CT frame (LPS: -y)"
     )
+
+
+class CtParams(SurfaceParams):
+    bone_hu: float = Field(200.0, ge=100, le=1000, description="bone threshold (HU)")
+    cartilage_low_hu: float = Field(
+        80.0, ge=0, le=300, description="cartilage window, lower bound (HU, after smoothing)"
+    )
+    cartilage_high_hu: float = Field(
+        190.0, ge=50, le=600, description="cartilage window, upper bound (HU, after smoothing)"
+    )
+    smoothing_mm: float = Field(0.8, ge=0, le=3, description="Gaussian smoothing sigma (mm)")
     neighbours: bool = Field(
         True, description="also cartilages 1 and 6 (L1, L6, R1, R6), which a sweep images too"
     )
@@ -88,10 +93,7 @@ class CtParams(Params):
         return self
 
 
-class LabelmapParams(Params):
-    working_mm: float = Field(
-        1.0, ge=0.5, le=3.0, description="isotropic working spacing the labels are resampled to"
-    )
+class LabelmapParams(SurfaceParams):
     contact_mm: float = Field(
         3.0, gt=0, le=20, description="cartilage this near a rib starts that rib's branch (mm)"
     )
@@ -103,15 +105,6 @@ class LabelmapParams(Params):
     )
     min_branch_mm3: float = Field(
         150.0, ge=0, le=1e5, description="smaller branches are kept as cartilage_other (mm3)"
-    )
-    point_spacing_mm: float = Field(
-        1.0, ge=0.3, le=5, description="mean spacing of the Poisson-disk sampled points (mm)"
-    )
-    facing_deg: float = Field(
-        60.0, gt=0, le=180, description="keep the surface facing anterior within this angle"
-    )
-    anterior: tuple[float, float, float] = Field(
-        (0.0, -1.0, 0.0), description="towards the chest wall's front in the CT frame (LPS: -y)"
     )
 
 

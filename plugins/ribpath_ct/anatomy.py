@@ -119,17 +119,17 @@ def rib_order(
     from the lowest up even when the field of view holds only pieces of them.
     """
     cy, cx = centre
-    fits: dict[int, tuple[float, float, float]] = {}
+    fits: dict[int, tuple[float, float]] = {}
     slopes = []
     for i in ribs:
         zz, yy, xx = np.nonzero(lab == i)
         phi = np.arctan2(yy - cy, np.abs(xx - cx))  # 0 lateral, -pi/2 anterior, +pi/2 back
-        fits[i] = (float(zz.mean()), float(phi.mean()), float(np.ptp(phi)))
+        fits[i] = (float(zz.mean()), float(phi.mean()))
         if np.ptp(phi) > 0.3:
             slopes.append(np.polyfit(phi, zz, 1)[0])
     slope = float(np.median(slopes)) if slopes else 0.0
     phi0 = float(np.median([f[1] for f in fits.values()])) if fits else 0.0
-    return {i: (z + slope * (phi0 - p)) * h for i, (z, p, _) in fits.items()}
+    return {i: (z + slope * (phi0 - p)) * h for i, (z, p) in fits.items()}
 
 
 def length_mm(mask: np.ndarray, h: float) -> float:

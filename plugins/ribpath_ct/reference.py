@@ -11,11 +11,6 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 
-def _on_grid(img: sitk.Image) -> sitk.Image:
-    """``img`` on an axis-aligned LPS grid of its own spacing (nearest neighbour)."""
-    return sitk.DICOMOrient(img, "LPS")
-
-
 def _index(img: sitk.Image, xyz: np.ndarray) -> np.ndarray:
     """Nearest (z, y, x) voxel indices of physical points on an identity-direction grid."""
     ijk = np.rint((xyz - np.array(img.GetOrigin())) / np.array(img.GetSpacing())).astype(int)
@@ -49,7 +44,7 @@ def score_cloud(
     """``on_cartilage``: share of points within ``tol_mm`` of the reference cartilage;
     ``front_covered``: share of the reference's front-facing surface within ``tol_mm`` of a
     point; ``in_organs``: points whose voxel is one of ``organs`` (and not cartilage)."""
-    grid = _on_grid(labels)
+    grid = sitk.DICOMOrient(labels, "LPS")  # axis-aligned, its own spacing
     lab = sitk.GetArrayFromImage(grid)
     spacing = np.array(grid.GetSpacing())[::-1]
     mask = np.isin(lab, cartilage)
