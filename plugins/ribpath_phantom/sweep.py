@@ -73,6 +73,6 @@ def simulate_sweep(
         "frame_class": names,
         "counts": {c: names.count(c) for c in CLASSES},
         "mask_values": MASK_VALUES,
-        "settings": {k: float(v) for k, v in vars(settings).items()},
+        "settings": settings.record(),
     }
     return SimulatedSweep(sweep, mask_sweep, table, acq)

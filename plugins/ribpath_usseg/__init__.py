@@ -159,21 +159,47 @@ def ribpath_methods() -> list[Method]:
     ]
 
 
+# frames of each class a fine-tuning set should hold (the classifier and the fine networks
+# learn a scanner's look from a few dozen each; the cartilage network needs the most)
+RECOMMENDED = {"background": 30, "cartilage": 100, "rib": 30, "sternum": 30, "transition": 20}
+FINE_TUNE_LR = 1e-4
+
+
 def _train(args: argparse.Namespace, registry: Any) -> int:
     import json
+    from dataclasses import replace
 
     from rich.console import Console
 
-    from .data import load_folder
+    from .data import is_frames_folder, load_folder, load_frames_folder
     from .evaluate import evaluate
+    from .nets import CONFIGS
     from .train import Schedule, train_all
+    from .weights import SHIPPED, grid_spacing
 
     console = Console(stderr=True)
     out = Path(args.output)
-    frames = load_folder(args.data)
+    frames_layout = is_frames_folder(args.data)
+    start = Path(args.start) if args.start else (SHIPPED if frames_layout else None)
+    if frames_layout:
+        grid = grid_spacing(start)
+        if grid is None:
+            raise DataError(f"{start}: these weights do not record their grid spacing")
+        cfg = CONFIGS[args.config]
+        frames = load_frames_folder(args.data, grid, (cfg.height, cfg.width))
+        counts = np.bincount(frames.classes, minlength=len(CLASSES))
+        for name, have in zip(CLASSES, counts, strict=True):
+            need = RECOMMENDED[name]
+            note = "" if have >= need else f"  (fewer than the {need} recommended)"
+            console.print(f"{name:>11}: {have} frames{note}")
+    else:
+        frames = load_folder(args.data)
     test = load_folder(args.test) if args.test else None
     schedule = Schedule.scaled(args.epochs_scale, args.bank)
-    console.print(f"training CUS-Net {args.config} on {len(frames)} frames from {args.data}")
+    lr = args.lr or (FINE_TUNE_LR if start else schedule.lr)
+    schedule = replace(schedule, lr=lr)
+    what = f"fine-tuning {start}" if start else f"training CUS-Net {args.config}"
+    console.print(f"{what} on {len(frames)} frames from {args.data}, learning rate {lr:g}")
 
     def show(row: dict[str, Any]) -> None:
         if "epoch" in row:
@@ -182,7 +208,9 @@ def _train(args: argparse.Namespace, registry: Any) -> int:
                 f"val {row['val_loss']:.4f}  lr {row['lr']:.2g}  {row['seconds']:.0f} s"
             )
 
-    summary = train_all(frames, out, args.config, args.seed, schedule, show, args.resume)
+    summary = train_all(
+        frames, out, args.config, args.seed, schedule, show, args.resume, start=start
+    )
     console.print(f"trained in {summary['seconds']:.0f} s; weights in {out}")
     if test is not None:
         metrics = evaluate(out, test, args.seed)
@@ -193,8 +221,22 @@ def _train(args: argparse.Namespace, registry: Any) -> int:
 
 @hookimpl
 def ribpath_cli(commands: Any) -> None:
+    from .single import add_arguments, command
+
+    add_arguments(
+        commands.add("segment", "segment and classify B-mode frames (no poses needed)", command)
+    )
     p = commands.add("usseg", "train every CUS-Net part (and the U-Net)", _train, parent="train")
-    p.add_argument("--data", required=True, help="folder of annotated sweep scenes")
+    p.add_argument(
+        "--data",
+        required=True,
+        help="annotated sweep scenes, or annotated frames (images/, masks/, classes.csv)",
+    )
+    p.add_argument(
+        "--start",
+        help="weights to fine-tune from (default: the shipped ones for annotated frames)",
+    )
+    p.add_argument("--lr", type=float, help=f"learning rate (fine-tuning: {FINE_TUNE_LR:g})")
     p.add_argument("-o", "--output", required=True, help="weights folder to write")
     p.add_argument("--config", choices=["lite", "paper"], default="lite")
     p.add_argument("--test", help="folder of unseen scenes: evaluate and write metrics.json")

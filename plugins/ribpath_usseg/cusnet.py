@@ -25,7 +25,9 @@ import torch.nn.functional as F
 from .data import BONE_VALUE, CARTILAGE, CLASSES, MASK_VALUES, to_input
 from .nets import Classifier, FineNet, MaskVAE, coarse_net, unet
 from .shape import BAND_PX, Snapper, fuse, plausible
-from .weights import SHIPPED, load_config, load_part
+from .weights import SHIPPED, grid_spacing, load_config, load_part
+
+MULTIPLE = 16  # the networks' output stride: a canvas side is a multiple of it
 
 VALUE_OF_CLASS = np.array(
     [BONE_VALUE, MASK_VALUES["cartilage"], MASK_VALUES["rib"], MASK_VALUES["sternum"], BONE_VALUE],
@@ -50,6 +52,42 @@ def _up(logits: torch.Tensor, h: int, w: int) -> np.ndarray:
     return (F.interpolate(logits, size=(h, w), mode="bilinear")[:, 0] > 0).numpy()
 
 
+@dataclass(frozen=True)
+class Grid:
+    """Where frames sit on the networks' input: resized to ``size`` (rows, cols) at the grid's
+    pixel spacing, on a zero ``canvas`` at least as large as the training frames, whose sides
+    are multiples of the output stride."""
+
+    size: tuple[int, int]
+    canvas: tuple[int, int]
+
+    @classmethod
+    def of(
+        cls,
+        frame: tuple[int, int],
+        spacing: tuple[float, float] | None,
+        net: tuple[int, int],
+        grid: tuple[float, float] | None,
+    ) -> Grid:
+        if spacing is None or grid is None:  # frames of the training probe: its grid
+            size = net
+        else:
+            size = (
+                max(1, round(frame[0] * spacing[1] / grid[1])),
+                max(1, round(frame[1] * spacing[0] / grid[0])),
+            )
+        canvas = tuple(-(-max(a, b) // MULTIPLE) * MULTIPLE for a, b in zip(size, net, strict=True))
+        return cls(size, canvas)
+
+    def place(self, images: np.ndarray) -> torch.Tensor:
+        x = to_input(images, self.size[1], self.size[0])
+        pad = (0, self.canvas[1] - self.size[1], 0, self.canvas[0] - self.size[0])
+        return F.pad(x, pad)
+
+    def crop(self, t: torch.Tensor) -> torch.Tensor:
+        return t[..., : self.size[0], : self.size[1]]
+
+
 class CusNet:
     """All CUS-Net parts loaded from a weights folder (the shipped ``lite`` by default)."""
 
@@ -69,6 +107,7 @@ class CusNet:
         self.vae = MaskVAE(cfg)
         bank = load_part(self.folder, "vae", self.vae)["bank"].float().numpy()
         self.snapper = Snapper(self.vae, bank)
+        self.grid_spacing = grid_spacing(self.folder)
         for m in (self.coarse, self.classifier, self.vae, *self.fine.values()):
             m.eval()
 
@@ -79,14 +118,17 @@ class CusNet:
         vae: bool = True,
         keep: bool = False,
         fine_for_all: str | None = None,
+        spacing: tuple[float, float] | None = None,
     ) -> Segmentation:
         """Segment and classify frames (N, H, W) uint8.
 
-        ``keep`` also returns the coarse and pre-VAE fine masks; ``fine_for_all`` names one fine
-        network to run on every frame whatever its class (to evaluate it alone)."""
+        ``spacing`` (x, y mm per pixel) resamples frames of another size or probe to the
+        networks' grid and maps the masks back (None: frames of the training probe, resized
+        to the grid). ``keep`` also returns the coarse and pre-VAE fine masks;
+        ``fine_for_all`` names one fine network to run on every frame whatever its class."""
         n, h, w = images.shape
         cfg = self.cfg
-        size = (cfg.height, cfg.width)
+        grid = Grid.of((h, w), spacing, (cfg.height, cfg.width), self.grid_spacing)
         masks = np.zeros((n, h, w), np.uint8)
         classes = np.zeros(n, np.int64)
         probs = np.zeros((n, len(CLASSES)), np.float32)
@@ -104,14 +146,14 @@ class CusNet:
             for s in range(0, n, batch):
                 part = slice(s, min(n, s + batch))
                 t = time.perf_counter()
-                x = to_input(images[part], cfg.width, cfg.height)
+                x = grid.place(images[part])
                 c = self.coarse(x)
                 t = tick("coarse", t)
                 logits, feats = self.classifier(torch.cat([x, (c > 0).float()], 1))
                 logits = logits + self.log_prior
                 cls = logits.argmax(1)
                 t = tick("classification", t)
-                cam = self.classifier.cam(feats, cls, size)
+                cam = self.classifier.cam(feats, cls, grid.canvas)
                 t = tick("cam", t)
                 fine = torch.zeros_like(c)
                 is_cart = cls == CARTILAGE
@@ -122,9 +164,10 @@ class CusNet:
                     if sel.any():
                         fine[sel] = self.fine[name](torch.cat([x, cam], 1)[sel], feats[sel])
                 t = tick("fine", t)
+                fine = grid.crop(fine)
                 binary = _up(fine, h, w)
                 if keep:
-                    coarse_all[part] = _up(c, h, w)
+                    coarse_all[part] = _up(grid.crop(c), h, w)
                     fine_all[part] = binary
                 if vae and is_cart.any():
                     binary, snapped[part] = self._shape(fine, binary, is_cart.numpy(), h, w)
@@ -138,23 +181,38 @@ class CusNet:
     def _shape(
         self, fine: torch.Tensor, binary: np.ndarray, is_cart: np.ndarray, h: int, w: int
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Snap implausible cartilage masks to the nearest valid shape."""
+        """Snap implausible cartilage masks to the nearest valid shape. The VAE knows shapes
+        in a window of the training frames' size: the window around each mask is what it sees
+        (the whole frame for frames of the training probe)."""
         cfg = self.cfg
-        small = F.interpolate(fine, size=(cfg.vae_height, cfg.vae_width), mode="bilinear") > 0
+        rows, cols = fine.shape[-2:]
+        wh, ww = min(cfg.height, rows), min(cfg.width, cols)
+        windows = []
+        for k in range(len(fine)):
+            ys, xs = np.nonzero(fine[k, 0].numpy() > 0)
+            cy, cx = (ys.mean(), xs.mean()) if len(ys) else (rows / 2, cols / 2)
+            y0 = int(np.clip(round(cy - wh / 2), 0, rows - wh))
+            x0 = int(np.clip(round(cx - ww / 2), 0, cols - ww))
+            windows.append((y0, x0))
+        crops = torch.stack(
+            [fine[k, :, y : y + wh, x : x + ww] for k, (y, x) in enumerate(windows)]
+        )
+        small = F.interpolate(crops, size=(cfg.vae_height, cfg.vae_width), mode="bilinear") > 0
         small_np = small[:, 0].numpy()
         bad = np.array([c and not plausible(m) for c, m in zip(is_cart, small_np, strict=True)])
         if bad.any():
             snapped = self.snapper(small[bad].float())
-            up = (
-                F.interpolate(
-                    torch.from_numpy(snapped[:, None]).float(), size=(h, w), mode="bilinear"
-                )
-                >= 0.5
+            prior = F.interpolate(
+                torch.from_numpy(snapped[:, None]).float(), size=(wh, ww), mode="bilinear"
             )
             band = max(1, round(BAND_PX * w / 320))
             binary = binary.copy()
-            for k, prior in zip(np.flatnonzero(bad), up[:, 0].numpy(), strict=True):
-                binary[k] = fuse(binary[k], prior, band)
+            for j, k in enumerate(np.flatnonzero(bad)):
+                y, x = windows[k]
+                canvas = torch.zeros(1, 1, rows, cols)
+                canvas[..., y : y + wh, x : x + ww] = prior[j]
+                up = F.interpolate(canvas, size=(h, w), mode="bilinear")[0, 0].numpy() >= 0.5
+                binary[k] = fuse(binary[k], up, band)
         return binary, bad
 
 
@@ -167,14 +225,23 @@ class UNetBaseline:
         self.net = unet(self.cfg)
         load_part(self.folder, "unet", self.net)
         self.net.eval()
+        self.grid_spacing = grid_spacing(self.folder)
 
-    def segment(self, images: np.ndarray, batch: int = 32, min_pixels: int = 60) -> Segmentation:
+    def segment(
+        self,
+        images: np.ndarray,
+        batch: int = 32,
+        min_pixels: int = 60,
+        spacing: tuple[float, float] | None = None,
+    ) -> Segmentation:
+        """Per-pixel classes of frames (N, H, W); ``spacing`` as in :meth:`CusNet.segment`."""
         n, h, w = images.shape
+        grid = Grid.of((h, w), spacing, (self.cfg.height, self.cfg.width), self.grid_spacing)
         masks = np.zeros((n, h, w), np.uint8)
         with torch.no_grad():
             for s in range(0, n, batch):
-                x = to_input(images[s : s + batch], self.cfg.width, self.cfg.height)
-                logits = F.interpolate(self.net(x), size=(h, w), mode="bilinear")
+                x = grid.place(images[s : s + batch])
+                logits = F.interpolate(grid.crop(self.net(x)), size=(h, w), mode="bilinear")
                 masks[s : s + batch] = logits.argmax(1).numpy().astype(np.uint8)
         counts = np.stack([(masks == v).sum((1, 2)) for v in (1, 2, 3)], 1) >= min_pixels
         cart, rib, stern = counts.T

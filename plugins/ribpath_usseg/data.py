@@ -30,13 +30,18 @@ class Frames:
     masks: np.ndarray  # (N, H, W) uint8
     classes: np.ndarray  # (N,) int64 into CLASSES
     subject: np.ndarray  # (N,) int: which scene each frame came from
+    spacing: tuple[float, float] | None = None  # (x, y) mm per pixel of every frame
 
     def __len__(self) -> int:
         return len(self.classes)
 
     def take(self, index: np.ndarray) -> Frames:
         return Frames(
-            self.images[index], self.masks[index], self.classes[index], self.subject[index]
+            self.images[index],
+            self.masks[index],
+            self.classes[index],
+            self.subject[index],
+            self.spacing,
         )
 
 
@@ -63,13 +68,15 @@ def load_folder(folder: str | Path) -> Frames:
     )
     if not scenes:
         raise DataError(f"{root}: no scene folders (each needs a scene.json)")
-    parts = []
+    parts, spacings = [], set()
     for i, path in enumerate(scenes):
         scene = Scene.load(path)
         missing = [n for n in ("sweep", "gt_sweep_masks", "gt_sweep_classes") if n not in scene]
         if missing:
             raise DataError(f"{path}: an annotated sweep needs nodes {missing}")
-        images = scene.get("sweep").data.frames
+        sweep = scene.get("sweep").data
+        images = sweep.frames
+        spacings.add(tuple(round(float(v), 6) for v in sweep.spacing[:2]))
         masks = scene.get("gt_sweep_masks").data.frames
         classes = class_indices(scene.get("gt_sweep_classes").data, str(path))
         if not (len(images) == len(masks) == len(classes)):
@@ -80,7 +87,17 @@ def load_folder(folder: str | Path) -> Frames:
         np.concatenate([p.masks for p in parts]),
         np.concatenate([p.classes for p in parts]),
         np.concatenate([p.subject for p in parts]),
+        _one_spacing(spacings, root),
     )
+
+
+def _one_spacing(spacings: set, where: Path) -> tuple[float, float]:
+    if len(spacings) != 1:
+        raise DataError(
+            f"{where}: sweeps of different pixel spacing {sorted(spacings)}; "
+            "resample them to one spacing first"
+        )
+    return next(iter(spacings))
 
 
 def split(n: int, seed: int, fractions: tuple[float, float] = (0.6, 0.2)) -> tuple[np.ndarray, ...]:
@@ -105,17 +122,143 @@ def paper_test_set(classes: np.ndarray, subject: np.ndarray, seed: int) -> np.nd
 
 def to_input(images: np.ndarray, width: int, height: int) -> torch.Tensor:
     """uint8 frames (N, H, W) -> float tensor (N, 1, height, width) in [0, 1]."""
-    x = torch.from_numpy(np.ascontiguousarray(images)).float()[:, None] / 255.0
+    x = torch.from_numpy(np.require(images, requirements=["C", "W"])).float()[:, None] / 255.0
     return F.interpolate(x, size=(height, width), mode="area")
 
 
 def to_target(binary: np.ndarray, width: int, height: int) -> torch.Tensor:
     """Binary masks (N, H, W) -> float tensor (N, 1, height, width), area-averaged, rounded."""
-    x = torch.from_numpy(np.ascontiguousarray(binary)).float()[:, None]
+    x = torch.from_numpy(np.require(binary, requirements=["C", "W"])).float()[:, None]
     return (F.interpolate(x, size=(height, width), mode="area") >= 0.5).float()
 
 
 def to_labels(masks: np.ndarray, width: int, height: int) -> torch.Tensor:
     """Mask values (N, H, W) -> per-pixel class (N, height, width), nearest neighbour."""
-    x = torch.from_numpy(np.ascontiguousarray(masks)).float()[:, None]
+    x = torch.from_numpy(np.require(masks, requirements=["C", "W"])).float()[:, None]
     return F.interpolate(x, size=(height, width), mode="nearest")[:, 0].long()
+
+
+# Annotated frames: a folder a site fills from its own scanner (docs/usseg.md, "Fine-tuning").
+FRAMES_TABLE = "classes.csv"  # columns: image, class[, spacing_mm]; one row per frame
+
+
+def is_frames_folder(folder: str | Path) -> bool:
+    return (Path(folder) / FRAMES_TABLE).is_file()
+
+
+def load_frames_folder(
+    folder: str | Path, grid: tuple[float, float], size: tuple[int, int]
+) -> Frames:
+    """Annotated frames (``images/``, ``masks/``, ``classes.csv``), each resampled to the
+    networks' ``grid`` spacing (x, y mm) and cut or padded to ``size`` (rows, cols) around its
+    mask. A mask is a picture or image on its frame's grid, named like the frame with
+    ``_mask.png`` (nonzero: the bone of the frame's class; 1 cartilage, 2 rib, 3 sternum)."""
+    import csv
+
+    from .single import read_image
+
+    root = Path(folder)
+    table = root / FRAMES_TABLE
+    try:
+        with table.open(newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise DataError(f"{table}: not a readable CSV ({e})") from None
+    if not rows or not {"image", "class"} <= set(rows[0]):
+        raise DataError(f"{table}: needs a header with columns image and class, and rows")
+    images, masks, classes = [], [], []
+    for n, row in enumerate(rows, start=2):
+        where = f"{table} line {n}"
+        cls = row["class"].strip()
+        if cls not in CLASSES:
+            raise DataError(f"{where}: unknown class {cls!r}; expected one of {list(CLASSES)}")
+        spacing = row.get("spacing_mm") or None
+        try:
+            spacing = float(spacing) if spacing else None
+        except ValueError:
+            raise DataError(f"{where}: spacing_mm {spacing!r} is not a number") from None
+        name = row["image"].strip()
+        img = read_image(root / "images" / name, spacing)
+        mask_path = root / "masks" / f"{name.split('.')[0]}_mask.png"
+        mask = read_image(mask_path, spacing).frames[0] if mask_path.is_file() else None
+        if mask is None and cls != "background":
+            raise DataError(f"{where}: {mask_path} is missing (only background frames may omit it)")
+        frame = img.frames[0]
+        mask = np.zeros_like(frame) if mask is None else mask
+        if mask.shape != frame.shape:
+            raise DataError(f"{mask_path}: {mask.shape} pixels, its frame has {frame.shape}")
+        if img.spacing is None:
+            raise DataError(f"{where}: no pixel spacing: add a spacing_mm column or use NRRD/MHA")
+        value = MASK_VALUES.get(cls, BONE_VALUE)
+        f_img, f_mask = _to_grid(
+            frame, (mask > 0).astype(np.uint8) * value, img.spacing, grid, size
+        )
+        images.append(f_img)
+        masks.append(f_mask)
+        classes.append(CLASSES.index(cls))
+    return Frames(
+        np.stack(images),
+        np.stack(masks),
+        np.array(classes, np.int64),
+        np.arange(len(classes)),
+        grid,
+    )
+
+
+def _to_grid(
+    frame: np.ndarray,
+    mask: np.ndarray,
+    spacing: tuple[float, float],
+    grid: tuple[float, float],
+    size: tuple[int, int],
+) -> tuple[np.ndarray, np.ndarray]:
+    """A frame and its mask at ``grid`` spacing, cut or zero-padded to ``size`` around the
+    mask's centre (the frame's centre when the mask is empty)."""
+    h, w = frame.shape
+    th = max(1, round(h * spacing[1] / grid[1]))
+    tw = max(1, round(w * spacing[0] / grid[0]))
+    img = F.interpolate(
+        torch.from_numpy(frame.astype(np.float32))[None, None], size=(th, tw), mode="area"
+    )[0, 0].numpy()
+    m = F.interpolate(
+        torch.from_numpy(mask.astype(np.float32))[None, None], size=(th, tw), mode="nearest"
+    )[0, 0].numpy()
+    ys, xs = np.nonzero(m)
+    cy, cx = (ys.mean(), xs.mean()) if len(ys) else (th / 2, tw / 2)
+    out_i = np.zeros(size, np.uint8)
+    out_m = np.zeros(size, np.uint8)
+    y0 = int(np.clip(round(cy - size[0] / 2), 0, max(0, th - size[0]))) if th > size[0] else 0
+    x0 = int(np.clip(round(cx - size[1] / 2), 0, max(0, tw - size[1]))) if tw > size[1] else 0
+    cut_i = img[y0 : y0 + size[0], x0 : x0 + size[1]]
+    cut_m = m[y0 : y0 + size[0], x0 : x0 + size[1]]
+    out_i[: cut_i.shape[0], : cut_i.shape[1]] = np.clip(np.rint(cut_i), 0, 255)
+    out_m[: cut_m.shape[0], : cut_m.shape[1]] = cut_m
+    return out_i, out_m
+
+
+def export_frames(frames: Frames, folder: str | Path, spacing: tuple[float, float]) -> Path:
+    """Write ``frames`` in the annotated-frames layout (what a site's annotation tool would
+    produce; used to check fine-tuning on phantom frames). Pixels are square only if
+    ``spacing`` is: the spacing_mm column holds the axial (y) spacing, so frames are first
+    resampled to it."""
+    from PIL import Image
+
+    root = Path(folder)
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    (root / "masks").mkdir(exist_ok=True)
+    s = float(spacing[1])
+    lines = ["image,class,spacing_mm"]
+    for k in range(len(frames)):
+        h, w = frames.images[k].shape
+        size = (round(w * spacing[0] / s), h)
+        name = f"frame{k:05d}.png"
+        Image.fromarray(frames.images[k]).resize(size, Image.Resampling.BILINEAR).save(
+            root / "images" / name
+        )
+        mask = (frames.masks[k] > 0).astype(np.uint8) * 255
+        Image.fromarray(mask).resize(size, Image.Resampling.NEAREST).save(
+            root / "masks" / f"frame{k:05d}_mask.png"
+        )
+        lines.append(f"{name},{CLASSES[int(frames.classes[k])]},{s!r}")
+    (root / FRAMES_TABLE).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return root

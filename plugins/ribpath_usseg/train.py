@@ -25,11 +25,12 @@ from torch import nn
 
 from ribpath import DataError
 
+from .augment import Augmenter, flip
 from .data import CARTILAGE, Frames, split, to_input, to_labels, to_target
 from .losses import boundary_loss, dice_loss, signed_distance, vae_loss
 from .nets import CONFIGS, Classifier, FineNet, MaskVAE, NetConfig, coarse_net, unet
 from .shape import build_bank
-from .weights import load_config, load_part, save_part
+from .weights import load_config, load_part, record_config, save_part
 
 Log = Callable[[dict[str, Any]], None]
 
@@ -89,20 +90,6 @@ def prepare(frames: Frames, cfg: NetConfig, seed: int) -> Prepared:
         to_target(frames.masks == 1, cfg.vae_width, cfg.vae_height),
         {"train": train, "val": val, "test": test},
     )
-
-
-def augment(x: torch.Tensor, g: torch.Generator, *maps: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """Random left-right flip (image and targets together) and gain / gamma of the image, the
-    variation between subjects and scanner settings a sweep shows."""
-    n = len(x)
-    flip = torch.rand(n, generator=g) < 0.5
-    gain = 0.75 + 0.5 * torch.rand(n, 1, 1, 1, generator=g)
-    gamma = 0.8 + 0.4 * torch.rand(n, 1, 1, 1, generator=g)
-    x = (x * gain).clamp(0, 1) ** gamma
-    out = [torch.where(flip.view(-1, *[1] * (x.dim() - 1)), x.flip(-1), x)]
-    for m in maps:
-        out.append(torch.where(flip.view(-1, *[1] * (m.dim() - 1)), m.flip(-1), m))
-    return tuple(out)
 
 
 def fit(
@@ -192,19 +179,24 @@ def train_all(
     schedule: Schedule | None = None,
     log: Log | None = None,
     resume: bool = False,
+    start: Path | None = None,
 ) -> dict[str, Any]:
     """Train all parts on ``frames``; write weights, ``config.json``, ``log.jsonl``.
 
     With ``resume``, parts whose weights are already in ``out`` (an interrupted run with the
     same config) are loaded instead of trained, keep their ``training.json`` record, and gain
     any extra tensor their part now stores (the classifier's class prior); the rest are
-    trained as usual."""
+    trained as usual. With ``start`` (a weights folder of the same config), every part starts
+    from its weights there (fine-tuning), and the classifier keeps their class prior: the
+    class mix of a sweep belongs to the scanning protocol, not to a set of annotated frames."""
     cfg = CONFIGS[config]
+    if start is not None and load_config(start) != cfg:
+        raise DataError(f"{start}: holds weights of another config than {config!r}")
     sch = schedule or Schedule()
     out.mkdir(parents=True, exist_ok=True)
     if resume and (out / "config.json").exists() and load_config(out) != cfg:
         raise DataError(f"{out}: holds weights of another config; resume needs the same one")
-    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict()}, indent=1) + "\n")
+    record_config(out, cfg, frames)
     torch.manual_seed(seed)
     logfile = (out / "log.jsonl").open("a" if resume else "w")
     record_path = out / "training.json"
@@ -228,6 +220,9 @@ def train_all(
             if missing:  # weights from a run before that extra was stored
                 save_part(out, name, model, {**held, **missing})
             return previous.get(name, {"resumed": True})
+        if start is not None:
+            held = load_part(start, name, model)
+            extra = {**extra, **{k: (lambda v=v: v) for k, v in held.items() if k == "class_prior"}}
         result = fit(name, model, loss, idx_tr, idx_va, epochs, sch.lr, batch, seed, record)
         save_part(out, name, model, {k: make() for k, make in extra.items()})
         return result
@@ -235,6 +230,7 @@ def train_all(
     d = prepare(frames, cfg, seed)
     tr, va = d.parts["train"], d.parts["val"]
     g = torch.Generator().manual_seed(seed)
+    augment = Augmenter(seed)
     summary: dict[str, Any] = {"config": cfg.to_dict(), "seed": seed, "frames": len(frames)}
     started = time.perf_counter()
 
@@ -245,7 +241,7 @@ def train_all(
     def coarse_loss(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
         x, y = d.x[i], d.bone[i]
         if training:
-            x, y = augment(x, g, y)
+            x, y = augment(x, y)
         return dice_loss(coarse(x), y)
 
     summary["coarse"] = train_part("coarse", coarse, coarse_loss, tr, va, sch.coarse, sch.batch)
@@ -260,7 +256,7 @@ def train_all(
     def clf_loss(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
         x, m = d.x[i], coarse_mask[i]
         if training:
-            x, m = augment(x, g, m)
+            x, m = augment(x, m)
         return F.cross_entropy(clf(torch.cat([x, m], 1))[0], d.classes[i], weight=weight)
 
     def prior() -> torch.Tensor:  # the class mix the balanced loss divided out (cusnet.py)
@@ -300,7 +296,7 @@ def train_all(
         def fine_loss(i, epoch, training, fine=fine, target=target, boundary=boundary):
             x, m, y, dm = d.x[i], coarse_mask[i], target[i], dist[i]
             if training:
-                x, m, y, dm = augment(x, g, m, y, dm)
+                x, m, y, dm = augment(x, m, y, dm)
             inp, feats = fine_inputs(x, m)
             logits = fine(inp, feats)
             if not boundary:
@@ -320,7 +316,7 @@ def train_all(
     def vae_step(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
         y = d.vae_cart[i]
         if training:
-            (y,) = augment(torch.zeros_like(y), g, y)[1:]
+            (y,) = flip(g, y)
         logits, mu, logvar = vae(y, gv if training else None)
         return vae_loss(logits, y, mu, logvar)
 
@@ -345,7 +341,7 @@ def train_all(
     def unet_loss(i: np.ndarray, epoch: int, training: bool) -> torch.Tensor:
         x, y = d.x[i], d.labels[i]
         if training:
-            x, y = augment(x, g, y)
+            x, y = augment(x, y)
         logits = base(x)
         fg = torch.logsumexp(logits[:, 1:], 1, keepdim=True) - logits[:, :1]
         return F.cross_entropy(logits, y) + dice_loss(fg, (y > 0).float()[:, None])

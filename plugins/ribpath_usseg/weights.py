@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import torch
 from safetensors.torch import load_file, save_file
@@ -38,6 +39,27 @@ def _stored(t: torch.Tensor) -> torch.Tensor:
     """Floating tensors are kept in half precision (half the size; CUS-Net's masks and
     classes are unchanged by it, docs/usseg.md)."""
     return (t.half() if t.is_floating_point() else t).contiguous()
+
+
+def record_config(folder: Path, cfg: NetConfig, frames: Any) -> None:
+    """Write ``config.json``: the networks' config and, when the frames' pixel spacing is known,
+    the spacing of the networks' grid (what :func:`grid_spacing` reads back)."""
+    doc: dict[str, Any] = {"config": cfg.to_dict()}
+    if frames.spacing is not None:
+        h, w = frames.images.shape[1:]
+        sx, sy = frames.spacing
+        doc["grid_spacing_mm"] = [sx * w / cfg.width, sy * h / cfg.height]
+    (folder / "config.json").write_text(json.dumps(doc, indent=1) + "\n")
+
+
+def grid_spacing(folder: Path) -> tuple[float, float] | None:
+    """(x, y) mm per pixel of the networks' input grid, or None for weights that predate it."""
+    value = json.loads((folder / "config.json").read_text()).get("grid_spacing_mm")
+    if value is None:
+        return None
+    if not (isinstance(value, list) and len(value) == 2 and all(v > 0 for v in value)):
+        raise DataError(f"{folder / 'config.json'}: grid_spacing_mm must be two positive numbers")
+    return float(value[0]), float(value[1])
 
 
 def load_config(folder: Path) -> NetConfig:

@@ -199,3 +199,64 @@ def test_the_saved_sweep_read_as_slicer_reads_it_lands_on_the_true_cartilage(pat
         ras = (m.reshape(4, 4) @ pix)[:3].T
         gap, _ = surface.query(ras * [-1, -1, 1])  # RAS -> LPS
         assert np.median(gap) < 2.0, i
+
+
+def test_psf_from_the_field_simulator_is_narrowest_at_the_focus():
+    from ribpath_phantom.acoustics import psf
+
+    p = psf(7.5, 20.0, 35.0, 35.0 / 480, 38.4 / 320)
+    env = np.abs(p.axial)
+    axial_fwhm = (env >= env.max() / 2).sum() * p.dz
+    assert 0.05 <= axial_fwhm <= 0.4  # a 7.5 MHz pulse of ~90 % bandwidth
+    widths = [(row >= row.max() / 2).sum() * p.dx for row in p.lateral]
+    focus = int(np.argmin(np.abs(p.depths - 20.0)))
+    assert widths[focus] <= widths[-1] and widths[focus] <= widths[1]
+    assert 0.1 <= widths[focus] <= 1.0
+
+
+def test_specular_echo_fades_as_the_surface_turns_from_the_beam():
+    from ribpath_phantom.bmode import Settings, bmode
+
+    probe = Probe()
+    h, n = probe.height_px, probe.scanlines
+    rows, cols = np.mgrid[0:h, 0:n]
+    flat = np.where(rows < 120, 3, 11).astype(np.uint8)  # muscle over a rib
+    steep = np.where(rows < 120 + 1.5 * (cols - n / 2), 3, 11).astype(np.uint8)  # ~55 degrees
+    img = bmode(np.stack([flat, steep]), probe, Settings(), np.random.default_rng(0))
+    x = np.arange(probe.width_px) // (probe.width_px // n)
+    surface_flat = np.full(probe.width_px, 120)
+    surface_steep = np.clip(np.rint(120 + 1.5 * (x - n / 2)).astype(int), 0, h - 1)
+    inside = (surface_steep > 10) & (surface_steep < h - 10)
+
+    def brightness(frame, surface):
+        return np.mean(
+            [frame[surface[c] - 2 : surface[c] + 3, c].max() for c in np.flatnonzero(inside)]
+        )
+
+    assert brightness(img[0], surface_flat) >= brightness(img[1], surface_steep) + 20
+
+
+def test_simulated_cartilage_frames_look_like_real_ones(patient):
+    """The realism figures (docs/simulator.md) of the test patient's cartilage frames, at the
+    sweep's own settings: hypoechoic cartilage, a bright pleura, grain of B-mode speckle."""
+    from ribpath_phantom.bmode import label_frames
+    from ribpath_phantom.realism import regions_from_labels, statistics
+
+    sweep = patient.get("sweep").data
+    table = patient.get("gt_sweep_classes").data
+    probe = Probe()
+    anatomy = make_anatomy(SEED)
+    pose = np.array(patient.get("gt_anatomy").data["pose"])
+    cart = [i for i, c in enumerate(table["frame_class"]) if c == "cartilage"][::6][:8]
+    image_to_body = np.linalg.inv(pose) @ sweep.image_to_reference[cart]  # no tracking noise
+    labels = np.repeat(label_frames(anatomy, probe, image_to_body), 2, axis=2)
+    stats = [
+        statistics(sweep.frames[i], regions_from_labels(lab, probe.spacing), probe.spacing)
+        for i, lab in zip(cart, labels, strict=True)
+    ]
+    med = {k: float(np.nanmedian([s[k] for s in stats])) for k in stats[0]}
+    assert med["cartilage_contrast_db"] <= -2.0, med
+    assert med["pleura_db"] >= 3.0, med
+    assert med["lung_db"] <= med["pleura_db"] - 3.0, med
+    assert 0.15 <= med["speckle_axial_mm"] <= 2.0, med
+    assert 20 <= med["soft_mean"] <= 160, med

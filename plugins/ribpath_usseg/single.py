@@ -1,0 +1,179 @@
+"""``ribpath segment``: CUS-Net on B-mode frames that are not a tracked sweep.
+
+Reads PNG / JPEG (greyscale or colour), NRRD, MHA / MHD and DICOM files, each one frame or a
+stack of frames (a sweep without poses). The pixel spacing comes from the file (ITK's spacing,
+DICOM's PixelSpacing) or ``--spacing``; without either the frame is taken to cover the
+training probe's field of view. Writes one mask per input on the input's own pixel grid
+(``<name>_mask.png`` for a frame, ``<name>_mask.nrrd`` for a stack; nonzero = bone of the
+frame's class: 1 cartilage, 2 rib, 3 sternum, 4 bone of unknown type) and, with ``--json``, the
+class and class probabilities of every frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ribpath import DataError
+
+from .data import CLASSES
+
+PICTURES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+
+
+@dataclass
+class Image:
+    """Frames (N, H, W) uint8 of one file, their spacing (x, y mm) or None, and the ITK image
+    the mask takes its geometry from (None for pictures)."""
+
+    path: Path
+    frames: np.ndarray
+    spacing: tuple[float, float] | None
+    itk: Any = None
+
+
+def _to_uint8(a: np.ndarray, path: Path) -> np.ndarray:
+    if a.dtype == np.uint8:
+        return a
+    if not np.issubdtype(a.dtype, np.number) or not np.isfinite(a).all():
+        raise DataError(f"{path}: pixel values are not finite numbers")
+    lo, hi = float(a.min()), float(a.max())
+    return (
+        np.zeros(a.shape, np.uint8)
+        if hi <= lo
+        else np.rint((a - lo) * 255 / (hi - lo)).astype(np.uint8)
+    )
+
+
+def read_image(path: Path, spacing: float | None) -> Image:
+    """One input file as greyscale frames."""
+    if not path.is_file():
+        raise DataError(f"{path}: no such file")
+    given = (spacing, spacing) if spacing else None
+    if path.suffix.lower() in PICTURES:
+        from PIL import Image as Pil
+        from PIL import UnidentifiedImageError
+
+        try:
+            with Pil.open(path) as im:
+                frame = np.array(im.convert("L"))
+        except (UnidentifiedImageError, OSError) as e:
+            raise DataError(f"{path}: not a readable picture ({e})") from None
+        return Image(path, frame[None], given)
+    import SimpleITK as sitk
+
+    try:
+        img = sitk.ReadImage(str(path))
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()[-1] if str(e).strip() else "unreadable"
+        raise DataError(f"{path}: not a readable image ({first})") from None
+    if img.GetNumberOfComponentsPerPixel() in (3, 4):  # colour: luminance
+        img = (
+            sitk.VectorIndexSelectionCast(img, 0) * 0.299
+            + sitk.VectorIndexSelectionCast(img, 1) * 0.587
+            + sitk.VectorIndexSelectionCast(img, 2) * 0.114
+        )
+    elif img.GetNumberOfComponentsPerPixel() != 1:
+        raise DataError(f"{path}: {img.GetNumberOfComponentsPerPixel()} components per pixel")
+    a = sitk.GetArrayFromImage(img)
+    if a.ndim == 2:
+        a = a[None]
+    if a.ndim != 3 or min(a.shape) < 1:
+        raise DataError(f"{path}: expected a 2-D frame or a stack of frames, got {a.shape}")
+    own = tuple(float(v) for v in img.GetSpacing()[:2])
+    if not all(np.isfinite(v) and v > 0 for v in own):
+        raise DataError(f"{path}: pixel spacing {own} is not positive")
+    dicom_without = img.HasMetaDataKey("0008|0060") and not img.HasMetaDataKey("0028|0030")
+    known = None if dicom_without else own
+    return Image(path, _to_uint8(a, path), known or given, img)
+
+
+def _write_atomic(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_mask(image: Image, masks: np.ndarray, out: Path) -> Path:
+    """The mask of ``image`` on its own grid: a PNG for a picture or single frame, else NRRD
+    with the input's geometry."""
+    stem = image.path.name.split(".")[0]
+    if image.itk is None or (len(masks) == 1 and image.itk.GetDimension() == 2):
+        from PIL import Image as Pil
+
+        target = out / f"{stem}_mask.png"
+        _write_atomic(target, lambda p: Pil.fromarray(masks[0]).save(p, format="PNG"))
+        return target
+    import SimpleITK as sitk
+
+    m = sitk.GetImageFromArray(masks if image.itk.GetDimension() == 3 else masks[0])
+    m.CopyInformation(image.itk)
+    target = out / f"{stem}_mask.nrrd"
+    _write_atomic(target, lambda p: sitk.WriteImage(m, p, useCompression=True))
+    return target
+
+
+def command(args: argparse.Namespace, registry: Any) -> int:
+    """Segment every input; write masks and the JSON summary."""
+    from .cusnet import CusNet, UNetBaseline
+
+    if args.spacing is not None and not (np.isfinite(args.spacing) and args.spacing > 0):
+        raise DataError(f"--spacing: must be a positive number of mm per pixel, got {args.spacing}")
+    images = [read_image(Path(p), args.spacing) for p in args.images]
+    stems = [i.path.name.split(".")[0] for i in images]
+    if len(set(stems)) != len(stems):
+        raise DataError("inputs: two files share a name; their masks would overwrite each other")
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    weights = args.weights or None
+    net = CusNet(weights) if args.method == "usseg.cusnet" else UNetBaseline(weights)
+    rows = []
+    for image in images:
+        seg = net.segment(image.frames, spacing=image.spacing)
+        target = write_mask(image, seg.masks, out)
+        for k in range(len(image.frames)):
+            rows.append(
+                {
+                    "file": str(image.path),
+                    "frame": k,
+                    "class": CLASSES[int(seg.classes[k])],
+                    "probabilities": {
+                        c: round(float(p), 4)
+                        for c, p in zip(CLASSES, seg.probabilities[k], strict=True)
+                    },
+                    "mask": str(target),
+                    "spacing_mm": list(image.spacing) if image.spacing else None,
+                    "mask_pixels": int((seg.masks[k] > 0).sum()),
+                }
+            )
+    doc = {"method": args.method, "frames": rows}
+    if args.json:
+        path = Path(args.json)
+        _write_atomic(path, lambda p: Path(p).write_text(json.dumps(doc, indent=1) + "\n"))
+    for r in rows:
+        best = r["probabilities"][r["class"]]
+        print(f"{r['file']}[{r['frame']}]: {r['class']} (p = {best:.2f}), {r['mask_pixels']} px")
+    return 0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("images", nargs="+", help="B-mode frames: PNG, JPEG, NRRD, MHA, DICOM")
+    p.add_argument("-o", "--output", required=True, help="folder for the masks")
+    p.add_argument("--method", choices=["usseg.cusnet", "usseg.unet"], default="usseg.cusnet")
+    p.add_argument("--weights", default="", help="weights folder ('' = the shipped ones)")
+    p.add_argument(
+        "--spacing", type=float, help="mm per pixel, for files that do not say (PNG, JPEG)"
+    )
+    p.add_argument("--json", help="write every frame's class and probabilities here")

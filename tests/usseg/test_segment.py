@@ -1,0 +1,162 @@
+"""`ribpath segment` on frames that are not a tracked sweep, the real cartilage frame, and
+fine-tuning from a folder of annotated frames."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+from PIL import Image
+
+from ribpath.cli import main
+from ribpath_usseg.cusnet import CusNet
+from ribpath_usseg.data import CLASSES, export_frames, load_frames_folder
+from ribpath_usseg.weights import SHIPPED, grid_spacing
+
+BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "realframe.py"
+
+
+def _realframe():
+    spec = importlib.util.spec_from_file_location("realframe", BENCH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def phantom_frames():
+    """Cartilage and other frames of a simulated patient the shipped weights never saw."""
+    from ribpath.pipeline import run_source
+    from ribpath.registry import Registry
+    from ribpath_usseg.data import Frames, class_indices
+
+    scene = run_source(
+        Registry(only=["ribpath_phantom"]), "phantom.patient", {"seed": 91, "frames": 160}
+    )
+    sweep = scene.get("sweep").data
+    classes = class_indices(scene.get("gt_sweep_classes").data, "test")
+    frames = Frames(
+        sweep.frames,
+        scene.get("gt_sweep_masks").data.frames,
+        classes,
+        np.zeros(len(classes), int),
+        tuple(sweep.spacing[:2]),
+    )
+    return frames
+
+
+def test_segment_writes_masks_on_each_inputs_grid(phantom_frames, tmp_path) -> None:
+    k = int(np.flatnonzero(phantom_frames.classes == CLASSES.index("cartilage"))[0])
+    frame = phantom_frames.images[k]
+    Image.fromarray(frame).save(tmp_path / "one.png")
+    stack = sitk.GetImageFromArray(phantom_frames.images[k : k + 3])
+    stack.SetSpacing((*phantom_frames.spacing, 1.0))
+    stack.SetOrigin((5.0, -2.0, 0.0))
+    sitk.WriteImage(stack, str(tmp_path / "three.nrrd"))
+    out = tmp_path / "out"
+    sx = phantom_frames.spacing[0]
+    rc = main(
+        [
+            "segment",
+            str(tmp_path / "one.png"),
+            str(tmp_path / "three.nrrd"),
+            "-o",
+            str(out),
+            "--spacing",
+            str(sx),
+            "--json",
+            str(out / "s.json"),
+        ]
+    )
+    assert rc == 0
+    doc = json.loads((out / "s.json").read_text(encoding="utf-8"))
+    assert [r["frame"] for r in doc["frames"]] == [0, 0, 1, 2]
+    for r in doc["frames"]:
+        assert set(r["probabilities"]) == set(CLASSES)
+        assert abs(sum(r["probabilities"].values()) - 1) < 1e-2
+        assert r["class"] == max(r["probabilities"], key=r["probabilities"].get)
+    mask = np.asarray(Image.open(out / "one_mask.png"))
+    assert mask.shape == frame.shape and set(np.unique(mask)) <= {0, 1, 2, 3, 4}
+    back = sitk.ReadImage(str(out / "three_mask.nrrd"))
+    assert back.GetSize() == stack.GetSize()
+    assert back.GetOrigin() == stack.GetOrigin() and back.GetSpacing() == stack.GetSpacing()
+    # the spacing from the NRRD file itself: a square-pixel frame from its PNG and --spacing
+    # agrees with the same frame read with its own (non-square) spacing
+    assert doc["frames"][1]["spacing_mm"] == pytest.approx(list(phantom_frames.spacing))
+
+
+def test_segment_refuses_bad_inputs(tmp_path, capsys) -> None:
+    (tmp_path / "bad.png").write_bytes(b"not a picture")
+    assert main(["segment", str(tmp_path / "bad.png"), "-o", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert "bad.png" in err and len(err.strip().splitlines()) == 1
+    assert main(["segment", str(tmp_path / "none.png"), "-o", str(tmp_path / "o")]) == 1
+    assert "none.png" in capsys.readouterr().err
+    Image.fromarray(np.zeros((20, 20), np.uint8)).save(tmp_path / "z.png")
+    assert (
+        main(["segment", str(tmp_path / "z.png"), "-o", str(tmp_path / "o"), "--spacing", "-1"])
+        == 1
+    )
+    assert "--spacing" in capsys.readouterr().err
+
+
+def test_the_real_cartilage_frame_is_cartilage_and_matches_the_papers_mask(tmp_path) -> None:
+    rf = _realframe()
+    img, spacing = rf.frame()
+    seg = CusNet().segment(img[None], spacing=spacing)
+    assert CLASSES[int(seg.classes[0])] == "cartilage", seg.probabilities[0]
+    truth = rf.paper_mask(img.shape)
+    mask = seg.masks[0] == 1
+    dice = 2 * (mask & truth).sum() / (mask.sum() + truth.sum())
+    assert dice >= 0.70, dice
+
+
+def test_fine_tuning_from_annotated_frames(phantom_frames, tmp_path) -> None:
+    pick = np.concatenate([np.flatnonzero(phantom_frames.classes == c)[:12] for c in range(5)])
+    folder = export_frames(phantom_frames.take(pick), tmp_path / "site", phantom_frames.spacing)
+    grid = grid_spacing(SHIPPED)
+    loaded = load_frames_folder(folder, grid, (144, 192))
+    assert loaded.images.shape == (len(pick), 144, 192)
+    # frames at another spacing land on the networks' grid where the simulator's frames land
+    cart = loaded.masks == 1
+    assert cart.any()
+    out = tmp_path / "tuned"
+    rc = main(
+        [
+            "train",
+            "usseg",
+            "--data",
+            str(folder),
+            "-o",
+            str(out),
+            "--epochs-scale",
+            "0.07",
+            "--bank",
+            "64",
+        ]
+    )
+    assert rc == 0
+    assert grid_spacing(out) == pytest.approx(grid)
+    seg = CusNet(out).segment(phantom_frames.images[:4])
+    assert seg.masks.shape == phantom_frames.images[:4].shape
+
+
+def test_annotated_frames_folder_is_checked(tmp_path) -> None:
+    site = tmp_path / "site"
+    (site / "images").mkdir(parents=True)
+    Image.fromarray(np.zeros((30, 40), np.uint8)).save(site / "images" / "a.png")
+    (site / "classes.csv").write_text(
+        "image,class,spacing_mm\na.png,cartilage,0.1\n", encoding="utf-8"
+    )
+    with pytest.raises(Exception, match="a_mask.png"):
+        load_frames_folder(site, (0.2, 0.24), (144, 192))
+    (site / "classes.csv").write_text("image,class,spacing_mm\na.png,bone,0.1\n", encoding="utf-8")
+    with pytest.raises(Exception, match="unknown class 'bone'"):
+        load_frames_folder(site, (0.2, 0.24), (144, 192))
+    (site / "classes.csv").write_text("image,class\na.png,background\n", encoding="utf-8")
+    with pytest.raises(Exception, match="spacing"):
+        load_frames_folder(site, (0.2, 0.24), (144, 192))
