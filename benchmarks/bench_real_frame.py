@@ -38,8 +38,10 @@ def main() -> None:
     mask = seg.masks[0] == 1
     probs = dict(zip(CLASSES, seg.probabilities[0].round(3).tolist(), strict=True))
     print(f"class {CLASSES[int(seg.classes[0])]}, probabilities {probs}")
-    print(f"Dice against the paper's mask {dice(mask, truth):.3f} "
-          f"(before the VAE {dice(seg.fine[0], truth):.3f}); {mask.sum()} px; {ms:.0f} ms")
+    print(
+        f"Dice against the paper's mask {dice(mask, truth):.3f} "
+        f"(before the VAE {dice(seg.fine[0], truth):.3f}); {mask.sum()} px; {ms:.0f} ms"
+    )
     if args.picture:
         rgb = np.repeat(img[..., None], 3, axis=2).astype(float)
         overlay = rgb.copy()

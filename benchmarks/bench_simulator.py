@@ -1,6 +1,6 @@
 """Simulated B-mode against the real cartilage frame, in numbers, and a side-by-side picture.
 
-python benchmarks/bench_simulator.py [--seeds 1-4] [--frames 24] [--picture docs/images/simulator.png]
+python benchmarks/bench_simulator.py [--seeds 1-6] [--frames 16] [--picture FILE]
 
 Cartilage frames of phantom sweeps (each sweep its own random settings, as the training data
 has them) and the real frame are measured the same way (``ribpath_phantom.realism``); the real
@@ -53,8 +53,10 @@ def simulated(seed: int, frames: int) -> tuple[list[dict], list[np.ndarray], lis
     settings = Settings.sample(rng)
     images = bmode(labels[pick], probe, settings, rng)
     wide = np.repeat(labels[pick], probe.width_px // probe.scanlines, axis=2)
-    stats = [statistics(im, regions_from_labels(lab, probe.spacing), probe.spacing)
-             for im, lab in zip(images, wide, strict=True)]
+    stats = [
+        statistics(im, regions_from_labels(lab, probe.spacing), probe.spacing)
+        for im, lab in zip(images, wide, strict=True)
+    ]
     return stats, list(images[:1]), [settings.record()]
 
 
@@ -75,22 +77,29 @@ def main() -> None:
         rows += stats
         examples += ims
     elapsed = time.perf_counter() - t0
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
-          f"{len(rows)} simulated cartilage frames from seeds {args.seeds} in {elapsed:.0f} s")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
+        f"{len(rows)} simulated cartilage frames from seeds {args.seeds} in {elapsed:.0f} s"
+    )
     print("| figure | real frame | simulated median | simulated 5-95 % | median / real |")
     print("|---|---|---|---|---|")
     for key, name in FIGURES.items():
         v = np.array([r[key] for r in rows if np.isfinite(r[key])])
         med, lo, hi = np.median(v), np.percentile(v, 5), np.percentile(v, 95)
-        print(f"| {name} | {real[key]:.2f} | {med:.2f} | {lo:.2f} to {hi:.2f} | "
-              f"{med / real[key]:.2f} |")
+        print(
+            f"| {name} | {real[key]:.2f} | {med:.2f} | {lo:.2f} to {hi:.2f} | "
+            f"{med / real[key]:.2f} |"
+        )
     if args.picture:
         h = real_img.shape[0]
-        sims = [np.asarray(Image.fromarray(e).resize((round(e.shape[1] * h / e.shape[0]), h)))
-                for e in examples[:2]]
+        sims = [
+            np.asarray(Image.fromarray(e).resize((round(e.shape[1] * h / e.shape[0]), h)))
+            for e in examples[:2]
+        ]
         gap = np.full((h, 8), 255, np.uint8)
-        Image.fromarray(np.concatenate([real_img, gap, *[x for s in sims for x in (s, gap)]][:-1],
-                                       1)).save(args.picture)
+        Image.fromarray(
+            np.concatenate([real_img, gap, *[x for s in sims for x in (s, gap)]][:-1], 1)
+        ).save(args.picture)
         print(f"wrote {args.picture}")
 
 

@@ -308,9 +308,7 @@ def _fibres(shape: tuple[int, int, int], dz: float, dx: float, rng) -> np.ndarra
     return 0.5 + 4.0 * np.clip(field @ weights.T - 0.8, 0, None)
 
 
-def _lung(
-    echo: np.ndarray, lung: np.ndarray, re: np.ndarray, im: np.ndarray, level: float
-) -> None:
+def _lung(echo: np.ndarray, lung: np.ndarray, re: np.ndarray, im: np.ndarray, level: float) -> None:
     """Below the pleura: A-lines (the pleural echo again at 2x, 3x, 4x its depth) and a
     grainy reverberation haze that fades with depth."""
     rows = lung.shape[1]
