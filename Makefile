@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test lint system
 
 demo: $(STAMP)
-	$(BIN)/ribpath demo -o demo-out
+	$(BIN)/ribpath demo -o demo-out --force
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -394,16 +394,16 @@ def check_cohort(registry: Registry, c: Cohort) -> None:
     _steps(c, TEMPLATE_STAGES + PATIENT_STAGES + PAIR_STAGES, {})
 
 
-def save_prepared(raw: dict[str, Any], out: FsPath) -> None:
+def save_prepared(raw: dict[str, Any], out: FsPath, replace: bool = False) -> None:
     """Each prepared template and patient as a scene under ``out/prepared`` (P_ct, P_us,
     their ground truth), for a look in 3D Slicer or a rerun of single pairs."""
     for prep in raw["prepared"]:
         scene = Scene(list(prep["nodes"]))
         scene.meta["steps"] = prep["steps"]
-        scene.save(out / "prepared" / prep["name"])
+        scene.save(out / "prepared" / prep["name"], replace=replace)
 
 
-def write_outputs(summary: dict[str, Any], out: FsPath) -> dict[str, FsPath]:
+def write_outputs(summary: dict[str, Any], out: FsPath, replace: bool = False) -> dict[str, FsPath]:
     """benchmark.json, pairs.csv, boxplot.png (Fig. 7) and report.html under ``out``."""
     import json
 
@@ -412,8 +412,8 @@ def write_outputs(summary: dict[str, Any], out: FsPath) -> dict[str, FsPath]:
 
     out.mkdir(parents=True, exist_ok=True)
     paths = {
-        "json": write_atomic(out / "benchmark.json", json.dumps(summary, indent=1) + "\n"),
-        "csv": write_atomic(out / "pairs.csv", pairs_csv(summary)),
+        "json": write_atomic(out / "benchmark.json", json.dumps(summary, indent=1) + "\n", replace),
+        "csv": write_atomic(out / "pairs.csv", pairs_csv(summary), replace),
     }
     paths["box_plot"] = out / "boxplot.png"
     tmp = out / ".boxplot.png.part"

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 import traceback
 from collections.abc import Callable
 from pathlib import Path as FsPath
@@ -15,10 +17,12 @@ from rich.console import Console
 
 from ribpath import __version__
 from ribpath.errors import RibpathError
+from ribpath.outputs import claim, refuse_inside
 from ribpath.registry import ENV_PLUGINS, Registry, params_schema, plugin_filter
 
 Handler = Callable[[argparse.Namespace, Registry], int]
 console = Console(stderr=True, highlight=False, soft_wrap=True)
+FORCE_HELP = "replace a scene this command did not write (files it does not list are kept)"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -106,10 +110,13 @@ def cmd_run(args: argparse.Namespace, registry: Registry) -> int:
     config = apply_overrides(load_pipeline(args.pipeline), args.set, swaps)
     runner = Runner(registry, config, until=args.until)
     out = FsPath(args.output)
-    with console.status("running") as status:
+    inputs = [args.template, args.patient, args.template_labels, args.config]
+    with claim(out, inputs), console.status("running") as status:
         runner.on_step = lambda step, method: status.update(f"step {step}: {method}")
-        runner.run(scene, out / "scene")
-    report = write_report(scene, registry, out / "report.html", title="ribpath run")
+        runner.run(scene, out / "scene", replace=args.force)
+        report = write_report(
+            scene, registry, out / "report.html", title="ribpath run", replace=args.force
+        )
     summary = run_summary(scene)
     _write_json(args.json, summary)
     console.print(f"scene: {out / 'scene'}  report: {report}")
@@ -124,6 +131,7 @@ def cmd_register(args: argparse.Namespace, registry: Registry) -> int:
     from ribpath.pipeline import jsonable, parse_sets
     from ribpath.scene import Node, Provenance, Scene
 
+    refuse_inside(args.output, [args.moving, args.fixed, args.initial])
     method = registry.method(args.method, stage="registration")
     params = registry.make_params(method, parse_sets(args.set), "register")
     moving, fixed = read_points(args.moving), read_points(args.fixed)
@@ -143,7 +151,8 @@ def cmd_register(args: argparse.Namespace, registry: Registry) -> int:
         ]
     )
     scene.meta["register"] = jsonable(out.get("diagnostics", {}))
-    scene.save(args.output)
+    with claim(args.output, [args.moving, args.fixed, args.initial]):
+        scene.save(args.output, replace=args.force)
     diag = out.get("diagnostics", {})
     summary = {
         "method": method.id,
@@ -162,9 +171,12 @@ def cmd_report(args: argparse.Namespace, registry: Registry) -> int:
     from ribpath.render.report import write_report
     from ribpath.scene import Scene
 
+    refuse_inside(args.output, [args.scene])
     scene = Scene.load(args.scene)
     with console.status("rendering"):
-        path = write_report(scene, registry, args.output, title=f"ribpath report: {args.scene}")
+        path = write_report(
+            scene, registry, args.output, f"ribpath report: {args.scene}", args.force
+        )
     console.print(f"wrote {path}")
     return 0
 
@@ -173,6 +185,15 @@ def cmd_validate(args: argparse.Namespace, registry: Registry) -> int:
     from ribpath.scene import Scene
 
     scene = Scene.load(args.scene)
+    run = scene.meta.get("run") or {}
+    done, planned = run.get("done", []), run.get("planned", [])
+    if planned and len(done) < len(planned):
+        last = f"after step '{done[-1]}'" if done else "before its first step"
+        print(
+            f"{args.scene}: valid but incomplete: its run stopped {last} "
+            f"({len(done)} of {len(planned)} steps)"
+        )
+        return 1
     print(f"{args.scene}: valid scene, {len(scene)} nodes ({', '.join(scene.ids)})")
     return 0
 
@@ -180,7 +201,8 @@ def cmd_validate(args: argparse.Namespace, registry: Registry) -> int:
 def cmd_demo(args: argparse.Namespace, registry: Registry) -> int:
     from ribpath.demo import run_demo
 
-    return run_demo(registry, FsPath(args.output), console, args.frames)
+    with claim(args.output):
+        return run_demo(registry, FsPath(args.output), console, args.frames, args.force)
 
 
 def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
@@ -235,8 +257,9 @@ def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
             raw = run_local(cohort, args.threads, tick)
     summary = summarise(cohort, raw)
     out = FsPath(args.output)
-    paths = write_outputs(summary, out)
-    save_prepared(raw, out)
+    with claim(out):
+        paths = write_outputs(summary, out, args.force)
+        save_prepared(raw, out, args.force)
     _write_json(args.json, summary)
     for k in summary["ranking"]:
         m = summary["methods"][k]
@@ -304,6 +327,7 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
         "--reference", default="Reference", help="reference frame of the recording (PLUS's)"
     )
     p.add_argument("--until", help="stop after this stage")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--set", action="append", default=[], metavar="STEP.PARAM=VALUE")
     p.add_argument("--json", metavar="FILE", help="write a summary JSON")
 
@@ -314,6 +338,7 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
     p.add_argument("fixed", help="fixed points (.vtp/.ply/.txt/.npy)")
     p.add_argument("--method", required=True, help="registration method id")
     p.add_argument("-o", "--output", required=True, help="output scene folder")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument(
         "--initial",
         metavar="TRANSFORM",
@@ -326,6 +351,7 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
     p = commands.add("report", "render a scene into one HTML file", cmd_report)
     p.add_argument("scene")
     p.add_argument("-o", "--output", required=True)
+    p.add_argument("--force", action="store_true", help="replace a file that is not a report")
 
     p = commands.add(
         "validate", "check a scene folder (manifest, paths, hashes, contents)", cmd_validate
@@ -334,6 +360,7 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
 
     p = commands.add("demo", "run the whole chain on embedded default data", cmd_demo)
     p.add_argument("-o", "--output", default="demo-out")
+    p.add_argument("--force", action="store_true", help="replace the scenes of an earlier demo")
     p.add_argument("--frames", type=int, help="sweep frames (default the phantom's 2400)")
 
     p = commands.add("benchmark", "score registration methods over a phantom cohort", cmd_benchmark)
@@ -353,6 +380,7 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
     p.add_argument("--patient-set", action="append", default=[], metavar="PARAM=VALUE")
     p.add_argument("--pipeline", help="pipeline TOML whose methods the stages use")
     p.add_argument("-o", "--output", default="benchmark-out", help="output folder")
+    p.add_argument("--force", action="store_true", help="replace an earlier benchmark's files")
     p.add_argument("--json", metavar="FILE", help="write the summary JSON here too")
     p.add_argument("--executor", choices=["local", "dask"], default="local")
     p.add_argument("--scheduler", help="dask scheduler address (default: a LocalCluster)")
@@ -390,8 +418,14 @@ def _plugins_flag(argv: list[str]) -> str | None:
     return None
 
 
+def _terminate(signum: int, frame: Any) -> NoReturn:
+    raise KeyboardInterrupt("(terminated)")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)  # like Ctrl-C: saves clean up, locks release
     try:
         flag = _plugins_flag(argv)
         if flag is not None:

@@ -25,9 +25,9 @@ TEMPLATE_SOURCE, PATIENT_SOURCE = "phantom.template", "phantom.patient"
 DEMO_VALUES = {TEMPLATE_SOURCE: {"seed": 1}, PATIENT_SOURCE: {"seed": 2}}
 
 
-def _source(registry: Registry, method_id: str, out: FsPath, extra: dict) -> Scene:
+def _source(registry: Registry, method_id: str, out: FsPath, extra: dict, replace: bool) -> Scene:
     scene = run_source(registry, method_id, {**DEMO_VALUES[method_id], **extra})
-    scene.save(out)
+    scene.save(out, replace=replace)
     return scene
 
 
@@ -50,11 +50,18 @@ def _runnable(
     return runnable, absent, waiting
 
 
-def run_demo(registry: Registry, out: FsPath, console: Console, frames: int | None = None) -> int:
-    """Run every stage whose method is installed, in chain order, and report."""
+def run_demo(
+    registry: Registry,
+    out: FsPath,
+    console: Console,
+    frames: int | None = None,
+    replace: bool = False,
+) -> int:
+    """Run every stage whose method is installed, in chain order, and report. ``replace``:
+    scenes of an earlier demo in ``out`` may be replaced."""
     config = load_pipeline()
     if TEMPLATE_SOURCE not in registry.methods:
-        report = write_report(Scene(), registry, out / "report.html", title="ribpath demo")
+        report = write_report(Scene(), registry, out / "report.html", "ribpath demo", replace)
         console.print(
             f"demo: no '{TEMPLATE_SOURCE}' method is installed (the phantom plugin makes the "
             f"default data), so no stage can run; installed methods: "
@@ -62,13 +69,14 @@ def run_demo(registry: Registry, out: FsPath, console: Console, frames: int | No
         )
         return 0
     with console.status("making phantom template and patient"):
-        template = _source(registry, TEMPLATE_SOURCE, out / "template", {})
+        template = _source(registry, TEMPLATE_SOURCE, out / "template", {}, replace)
         patient = (
             _source(
                 registry,
                 PATIENT_SOURCE,
                 out / "patient",
                 {} if frames is None else {"frames": frames},
+                replace,
             )
             if (PATIENT_SOURCE in registry.methods)
             else Scene()
@@ -81,14 +89,14 @@ def run_demo(registry: Registry, out: FsPath, console: Console, frames: int | No
         runner = Runner(registry, PipelineConfig(name=config.name, steps=runnable))
         with console.status("running") as status:
             runner.on_step = lambda step, method: status.update(f"step {step}: {method}")
-            runner.run(scene, out / "scene")
+            runner.run(scene, out / "scene", replace=replace)
     else:
-        scene.save(out / "scene")
+        scene.save(out / "scene", replace=replace)
     if absent:
         console.print(f"not installed yet: {', '.join(absent)}")
     if waiting:
         console.print(f"installed but waiting for an earlier stage: {', '.join(waiting)}")
-    report = write_report(scene, registry, out / "report.html", title="ribpath demo")
+    report = write_report(scene, registry, out / "report.html", "ribpath demo", replace)
     err = run_summary(scene).get("path_error_mm")
     line = f"mean path error {err['mean']:.2f} mm" if err else "no path error (chain incomplete)"
     console.print(f"demo: {line}; report: {report}")

@@ -181,15 +181,51 @@ class Runner:
             plan.append(PlannedStep(s, method, self.registry.make_params(method, s.params, s.step)))
         return plan
 
-    def run(self, scene: Scene, out: str | FsPath | None = None) -> list[StepRecord]:
-        """Run the plan; save ``scene`` to ``out`` after each step (when given)."""
+    def run(
+        self, scene: Scene, out: str | FsPath | None = None, replace: bool = False
+    ) -> list[StepRecord]:
+        """Run the plan; save ``scene`` to ``out`` after each step (when given), with
+        ``meta.run`` saying which steps are done, so an interrupted run's scene says it is
+        incomplete. ``replace``: the first save may replace a scene already there."""
+        self.check(scene)
         records = []
+        planned_ids = [p.config.step for p in self.plan]
         for planned in self.plan:
             records.append(self._run_step(planned, scene))
             if out is not None:
                 scene.meta["steps"] = [jsonable(r.__dict__) for r in records]
-                scene.save(out)
+                scene.meta["run"] = {"planned": planned_ids, "done": [r.step for r in records]}
+                scene.save(out, replace=replace)
         return records
+
+    def check(self, scene: Scene) -> None:
+        """Before any work: every node a step needs is in ``scene`` or made by an earlier step
+        (a source step may make any node), and a sweep a step reads has frames."""
+        present = set(scene.ids)
+        open_ended = False  # after a source step, anything may exist
+        for planned in self.plan:
+            s, stage = planned.config, STAGES[planned.config.stage]
+            for port in stage.inputs.values():
+                if port.node in present or port.optional or open_ended:
+                    continue
+                makers = [
+                    st.name
+                    for st in STAGES.values()
+                    if any(p.node == port.node for p in st.outputs.values())
+                ]
+                made_by = f" (made by stage '{makers[0]}')" if makers else ""
+                raise PipelineError(
+                    f"step '{s.step}' needs node '{port.node}'{made_by}, which the scene lacks "
+                    "and no earlier step makes"
+                )
+            for port in stage.inputs.values():
+                if port.kind == "sweep" and port.node in scene:
+                    if getattr(scene.get(port.node).data, "n_frames", 1) == 0:
+                        raise PipelineError(
+                            f"step '{s.step}': the sweep '{port.node}' has no frames"
+                        )
+            present |= {p.node for p in stage.outputs.values()}
+            open_ended |= stage.name == "source"
 
     def _run_step(self, planned: PlannedStep, scene: Scene) -> StepRecord:
         s, method = planned.config, planned.method

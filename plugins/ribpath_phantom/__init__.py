@@ -165,7 +165,7 @@ def _command(method_id: str):
             values["frames"] = args.frames
         with console.status(f"making {method_id} seed {args.seed}"):
             scene = run_source(registry, method_id, values, f"phantom {method_id.split('.')[1]}")
-            scene.save(FsPath(args.output))
+            scene.save(FsPath(args.output), replace=args.force)
         console.print(f"{method_id} seed {args.seed}: {len(scene)} nodes, wrote {args.output}")
         return 0
 
@@ -181,6 +181,7 @@ def ribpath_cli(commands: Any) -> None:
         p = commands.add(what, help_, _command(f"phantom.{what}"), parent="phantom")
         p.add_argument("--seed", type=int, default=0, help="subject seed")
         p.add_argument("-o", "--output", required=True, help="output scene folder")
+        p.add_argument("--force", action="store_true", help="replace a scene already there")
         p.add_argument("--spacing", help="CT spacing in mm: one number or x,y,z")
         if what == "patient":
             p.add_argument("--frames", type=int, help="sweep frames (default 2400; 0: none)")

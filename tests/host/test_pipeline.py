@@ -104,12 +104,14 @@ def test_everything_is_checked_before_anything_runs(registry, tmp_path):
         Runner(registry, _config(tmp_path), until="nowhere")
 
 
-def test_missing_input_names_the_node_and_its_maker(registry, tmp_path):
+def test_missing_input_names_the_node_and_its_maker_before_any_step_runs(registry, tmp_path):
     scene = Scene([Node("ct", "image", _ct(), "template")])
     with pytest.raises(
         PipelineError, match="needs node 'us_points' \\(made by stage 'compounding'\\)"
     ):
-        Runner(registry, _config(tmp_path)).run(scene)
+        Runner(registry, _config(tmp_path)).run(scene, tmp_path / "out")
+    assert scene.ids == ["ct"]  # the CT step did not run first
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize(

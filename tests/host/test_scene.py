@@ -81,14 +81,15 @@ def test_same_scene_same_bytes(tmp_path):
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
 
 
-def test_resave_links_unchanged_files_and_keeps_them_valid(scene, tmp_path):
+def test_resave_copies_into_another_folder_and_links_within_its_own(scene, tmp_path):
     scene.save(tmp_path / "s")
     loaded = Scene.load(tmp_path / "s")
-    loaded.save(tmp_path / "t")
-    assert (tmp_path / "t" / "ct.nii.gz").stat().st_ino == (
-        tmp_path / "s" / "ct.nii.gz"
-    ).stat().st_ino
-    loaded.save(tmp_path / "s")  # over itself: files survive the swap
+    loaded.save(tmp_path / "t")  # an output never shares storage with its input
+    first = (tmp_path / "t" / "ct.nii.gz").stat().st_ino
+    assert first != (tmp_path / "s" / "ct.nii.gz").stat().st_ino
+    loaded.save(tmp_path / "t")  # a later save of the same scene reuses its own files
+    assert (tmp_path / "t" / "ct.nii.gz").stat().st_ino == first
+    loaded.save(tmp_path / "s")  # back where it came from: files survive the swap
     Scene.load(tmp_path / "s")
 
 

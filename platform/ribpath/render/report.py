@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
+from ribpath.errors import SceneError
 from ribpath.registry import Registry
 from ribpath.render import views
 from ribpath.scene import Scene
@@ -160,19 +161,39 @@ def build_report(scene: Scene, registry: Registry, title: str = "ribpath report"
 
 def _page(title: str, body: list[str]) -> str:
     return (
-        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'>{GENERATOR}"
+        f"<title>{html.escape(title)}</title>"
         f"<style>{CSS}</style></head><body>{''.join(body)}</body></html>\n"
     )
 
 
-def write_atomic(path: str | os.PathLike[str], text: str) -> FsPath:
-    """Write ``text`` beside ``path`` and rename it into place (never half a file)."""
+GENERATOR = "<meta name='generator' content='ribpath'>"
+
+
+def write_atomic(path: str | os.PathLike[str], text: str, replace: bool = False) -> FsPath:
+    """Write ``text`` beside ``path`` and rename it into place (never half a file). An existing
+    file is replaced only if it is a ribpath report, or with ``replace``; a folder never."""
     target = FsPath(path).absolute()
+    if target.is_dir():
+        raise SceneError(f"{path}: is a folder; give the report's file name (e.g. report.html)")
+    if target.exists() and not replace and not _is_report(target):
+        raise SceneError(f"{path}: exists and is not a ribpath report; pass --force to replace it")
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = target.with_name(f".{target.name}.{uuid.uuid4().hex[:8]}")
-    tmp.write_text(text)
-    tmp.replace(target)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(target)
+    finally:
+        tmp.unlink(missing_ok=True)
     return target
+
+
+def _is_report(path: FsPath) -> bool:
+    try:
+        with path.open("rb") as f:
+            return GENERATOR.encode() in f.read(4096)
+    except OSError:
+        return False
 
 
 def write_sections(
@@ -184,7 +205,11 @@ def write_sections(
 
 
 def write_report(
-    scene: Scene, registry: Registry, path: str | os.PathLike[str], title: str = ""
+    scene: Scene,
+    registry: Registry,
+    path: str | os.PathLike[str],
+    title: str = "",
+    replace: bool = False,
 ) -> FsPath:
     """Build the report and write it atomically to ``path``."""
-    return write_atomic(path, build_report(scene, registry, title or "ribpath report"))
+    return write_atomic(path, build_report(scene, registry, title or "ribpath report"), replace)

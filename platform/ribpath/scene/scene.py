@@ -1,7 +1,8 @@
 """The scene: a folder with a ``scene.json`` manifest and one storage file per node.
 
 Saving is atomic (the whole folder is written beside the target, then renamed into place), so a
-crash never leaves a half-written scene. Loading checks the manifest, that every file stays inside
+crash never leaves a half-written scene; it never replaces another scene unasked, and keeps the
+files a user put in the folder. Loading checks the manifest, that every file stays inside
 the folder, and every file's sha256, and names the offending file when something is wrong.
 """
 
@@ -20,6 +21,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ribpath.errors import DataError, SceneError
+from ribpath.outputs import clean_stale
 from ribpath.scene import storage
 from ribpath.scene.data import attach_label_names
 from ribpath.scene.node import FRAMES, KINDS, Node, Provenance
@@ -28,6 +30,35 @@ FORMAT_NAME = "ribpath-scene"
 FORMAT_VERSION = 2  # 2: transform files in ITK's resampling direction
 MANIFEST = "scene.json"
 NODE_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def _listed(manifest: FsPath) -> set[str] | None:
+    """Files a scene manifest lists (None when it cannot be read: then nothing counts as
+    listed, so everything is kept)."""
+    try:
+        raw = json.loads(manifest.read_text(encoding="utf-8"))
+        files = {MANIFEST}
+        for n in raw["nodes"]:
+            files.add(n["file"])
+            files.update(s["file"] for s in (n.get("sidecars") or {}).values())
+        return files
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def _keep_unlisted(old: FsPath, new: FsPath) -> None:
+    """Carry the files of ``old`` that its manifest does not list into ``new`` (hard links,
+    else copies), so replacing a scene keeps what a user put beside it."""
+    listed = _listed(old / MANIFEST) or {MANIFEST}
+    for path in sorted(old.rglob("*")):
+        rel = path.relative_to(old)
+        if path.is_dir() or str(rel) in listed or (new / rel).exists():
+            continue
+        (new / rel).parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(path, new / rel)
+        except OSError:
+            shutil.copy2(path, new / rel)
 
 
 class _FileRef(BaseModel):
@@ -89,6 +120,7 @@ class Scene:
     def __init__(self, nodes: list[Node] | None = None, meta: dict[str, Any] | None = None):
         self._nodes: dict[str, Node] = {}
         self.meta: dict[str, Any] = dict(meta or {})
+        self._own: set[FsPath] = set()  # folders this scene came from or was saved to
         for node in nodes or []:
             self.add(node)
 
@@ -135,14 +167,23 @@ class Scene:
         return sorted({n.frame for n in self._nodes.values()} - {"none"})
 
     # ------------------------------------------------------------ saving
-    def save(self, folder: str | os.PathLike[str]) -> FsPath:
-        """Write the scene to ``folder`` atomically; an existing scene there is replaced whole.
+    def save(self, folder: str | os.PathLike[str], replace: bool = False) -> FsPath:
+        """Write the scene to ``folder`` atomically (written beside it, then swapped in).
 
-        Refuses to replace a folder that is neither empty nor a scene, so user files are safe.
+        A folder that holds another scene is replaced only with ``replace`` (the CLI's
+        ``--force``), or when this scene was loaded from it or saved there before; a folder that
+        is neither empty nor a scene is never touched. Files the old manifest does not list (a
+        user's notes) are kept. Node files are copies: editing one never changes an input.
         """
         target = FsPath(folder).absolute()
-        if target.exists() and not (target / MANIFEST).is_file():
-            if not target.is_dir() or any(target.iterdir()):
+        if target.exists():
+            if (target / MANIFEST).is_file():
+                if not (replace or target in self._own):
+                    raise SceneError(
+                        f"{target}: holds a scene this command did not write; "
+                        "pass --force to replace it (files it does not list are kept)"
+                    )
+            elif not target.is_dir() or any(target.iterdir()):
                 raise SceneError(f"{target}: exists and is not a scene folder; not overwriting it")
         for node in self._nodes.values():  # data may have been changed in place since add()
             try:
@@ -150,10 +191,13 @@ class Scene:
             except DataError as exc:
                 raise DataError(f"node '{node.id}' ({node.kind}): {exc}") from None
         target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.parent / f".{target.name}.tmp-{uuid.uuid4().hex[:8]}"
+        clean_stale(target)
+        tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        tmp = target.parent / f".{target.name}.tmp-{tag}"
         tmp.mkdir()
+        old = None
         try:
-            entries = [self._write_node(node, tmp) for node in self._nodes.values()]
+            entries = [self._write_node(node, tmp, target) for node in self._nodes.values()]
             manifest = {
                 "format": FORMAT_NAME,
                 "version": FORMAT_VERSION,
@@ -164,23 +208,26 @@ class Scene:
                 "nodes": entries,
             }
             (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1, allow_nan=False) + "\n")
-            old = None
             if target.exists():
-                old = target.parent / f".{target.name}.old-{uuid.uuid4().hex[:8]}"
+                _keep_unlisted(target, tmp)
+                old = target.parent / f".{target.name}.old-{tag}"
                 target.rename(old)
             tmp.rename(target)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
+            if old is not None and not target.exists():
+                old.rename(target)  # the swap failed half-way: put the old scene back
             raise
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
         for node in self._nodes.values():
             node._origin = (str(target), node.data)
+        self._own.add(target)
         return target
 
-    def _write_node(self, node: Node, tmp: FsPath) -> dict[str, Any]:
+    def _write_node(self, node: Node, tmp: FsPath, target: FsPath) -> dict[str, Any]:
         name = storage.file_name(node.id, node.kind, node.data)
-        reused = self._link_unchanged(node, name, tmp)
+        reused = self._reuse_unchanged(node, name, tmp, target)
         if not reused:
             if node.kind == "labelmap":  # the colour table beside it names every value
                 attach_label_names(node.data, node.meta.get("labels", {}))
@@ -203,8 +250,10 @@ class Scene:
         return entry
 
     @staticmethod
-    def _link_unchanged(node: Node, name: str, tmp: FsPath) -> bool:
-        """Hard-link (or copy) the files of a node whose data is the object it was loaded from."""
+    def _reuse_unchanged(node: Node, name: str, tmp: FsPath, target: FsPath) -> bool:
+        """Reuse the files of a node whose data is the object it was loaded from: hard links
+        within the scene's own folder (a later save of the same scene), copies from any other
+        (so an output never shares storage with an input)."""
         if node._origin is None or node._origin[1] is not node.data or not node.file:
             return False
         src = FsPath(node._origin[0])
@@ -212,10 +261,13 @@ class Scene:
         if not all((src / f).is_file() for f, _ in files) or node.file != name:
             return False
         for f, dst in files:
-            try:
-                os.link(src / f, tmp / dst)
-            except OSError:
-                shutil.copy2(src / f, tmp / dst)
+            if src == target:
+                try:
+                    os.link(src / f, tmp / dst)
+                    continue
+                except OSError:
+                    pass
+            shutil.copy2(src / f, tmp / dst)
         return True
 
     # ------------------------------------------------------------ loading
@@ -248,6 +300,7 @@ class Scene:
         if manifest.coordinate_system != "LPS" or manifest.units != "mm":
             raise SceneError(f"{manifest_path}: only LPS millimetre scenes are supported")
         scene = cls(meta=manifest.meta)
+        scene._own.add(root)
         seen: set[str] = set()
         for entry in manifest.nodes:
             if entry.id in seen:
