@@ -1,6 +1,9 @@
 """Time to simulate a robotic sweep (poses, labels in the planes, B-mode, masks), per step.
 
-python benchmarks/bench_sweep.py [--frames 3000] [--seed 2]
+python benchmarks/bench_sweep.py [--frames 3000] [--seed 2] [--against CHECKOUT]
+
+``--against`` runs the same benchmark, right after, on another checkout of ribpath (e.g. a
+``git worktree`` of the previous simulator), so the two are timed in one run.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=2)
+    ap.add_argument("--against", help="another ribpath checkout to time the same way")
     args = ap.parse_args()
     anatomy, probe = make_anatomy(args.seed), Probe()
     rng = np.random.default_rng(args.seed)
@@ -56,6 +60,17 @@ def main() -> None:
         f"| **total** | **{total:.1f}** ({args.frames / total:.0f} frames/s), "
         f"peak RSS {peak:.0f} MiB |"
     )
+    if args.against:
+        import subprocess
+        import sys
+        from pathlib import Path
+
+        other = Path(args.against).resolve()
+        env = {**os.environ, "PYTHONPATH": f"{other / 'platform'}:{other / 'plugins'}"}
+        cmd = [sys.executable, str(other / "benchmarks" / "bench_sweep.py")]
+        cmd += ["--frames", str(args.frames), "--seed", str(args.seed)]
+        print(f"\n{other}:")
+        print(subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout)
 
 
 if __name__ == "__main__":

@@ -66,3 +66,16 @@ def interpolate_poses(times: np.ndarray, poses: np.ndarray, at: np.ndarray) -> n
     for i in range(3):
         out[:, i, 3] = np.interp(at, times, poses[:, i, 3])
     return out
+
+
+def field_bounds(points: np.ndarray, margin: float = 15.0) -> tuple[np.ndarray, np.ndarray]:
+    """Corners of the box a registration's displacement field is stored on: the cloud's robust
+    extent (1st to 99th percentile, widened by a tenth of it, never past the cloud's bounding
+    box) plus ``margin`` mm. A far outlier does not blow up the grid; the points themselves are
+    moved exactly whatever the box."""
+    pts = np.asarray(points, float)
+    lo, hi = np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
+    pad = 0.1 * (hi - lo)
+    lower = np.maximum(lo - pad, pts.min(0)) - margin
+    upper = np.minimum(hi + pad, pts.max(0)) + margin
+    return lower, upper

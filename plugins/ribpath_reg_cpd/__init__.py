@@ -13,7 +13,7 @@ import numpy as np
 from pydantic import Field
 
 from ribpath import Method, Params, hookimpl
-from ribpath.geometry import check_cloud
+from ribpath.geometry import check_cloud, field_bounds
 from ribpath.scene import DisplacementFieldTransform, LinearTransform
 
 from .cpd import cpd_nonrigid, nearest_residual
@@ -64,8 +64,7 @@ def run_cpd(inputs: Mapping[str, Any], p: CpdParams) -> dict[str, Any]:
             moving, fixed, p.beta, p.lam, p.w, p.max_iterations, p.tolerance, p.max_points, p.rank
         )
         moved = fit(moving)
-        margin = 15.0  # the field reaches a little beyond the template cloud
-        lower, upper = moving0.min(0) - margin, moving0.max(0) + margin
+        lower, upper = field_bounds(moving0)  # a little beyond the template cloud
         transform = DisplacementFieldTransform.from_function(
             lambda q: fit(initial.apply(q)),
             lower,

@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from ribpath import DataError, Method, hookimpl
 from ribpath.branches import PairingParams, observed_branches
-from ribpath.geometry import check_cloud, kabsch
+from ribpath.geometry import check_cloud, field_bounds, kabsch
 from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
 
 from .graph import STERNUM, template_graph
@@ -249,11 +249,9 @@ def run_dense_graph(inputs: Mapping[str, Any], p: DenseGraphParams) -> dict[str,
         p,
     )
     moved = fit["warp"](moving)
-    margin = 15.0
     transform = DisplacementFieldTransform.from_function(
         fit["warp"],
-        moving.min(0) - margin,
-        moving.max(0) + margin,
+        *field_bounds(moving),
         p.grid_mm,
         native={
             "g_ct": fit["g_ct"],

@@ -19,7 +19,7 @@ from scipy.interpolate import RBFInterpolator
 
 from ribpath import DataError, Method, hookimpl
 from ribpath.branches import PairingParams, observed_branches
-from ribpath.geometry import check_cloud
+from ribpath.geometry import check_cloud, field_bounds
 from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
 
 from .keypoints import axis_of, skeleton
@@ -90,11 +90,9 @@ def run_keypoint_graph(inputs: Mapping[str, Any], p: KeypointParams) -> dict[str
         return a + spline(a)
 
     moved = warp(moving)
-    margin = 15.0
     transform = DisplacementFieldTransform.from_function(
         warp,
-        moving.min(0) - margin,
-        moving.max(0) + margin,
+        *field_bounds(moving),
         p.grid_mm,
         native={"source_keypoints": src_k, "target_keypoints": dst_k},
     )

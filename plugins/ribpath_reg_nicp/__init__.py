@@ -20,7 +20,7 @@ from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
 from ribpath import Method, Params, hookimpl
-from ribpath.geometry import check_cloud
+from ribpath.geometry import check_cloud, field_bounds
 from ribpath.scene import DisplacementFieldTransform, LinearTransform
 
 
@@ -117,7 +117,7 @@ def run_nicp(inputs: Mapping[str, Any], p: NicpParams) -> dict[str, Any]:
         return q + np.einsum("nk,nkc->nc", wgt, shift[i]) / wgt.sum(1, keepdims=True)
 
     moved = deform(moving0)
-    lower, upper = moving0.min(0) - 15.0, moving0.max(0) + 15.0
+    lower, upper = field_bounds(moving0)
     transform = DisplacementFieldTransform.from_function(
         deform, lower, upper, p.grid_mm, native={"nodes": nodes, "displacement": shift}
     )

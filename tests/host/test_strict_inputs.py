@@ -116,3 +116,22 @@ def test_a_zlib_bomb_in_a_sequence_file_is_refused_before_it_inflates(tmp_path):
     path.write_bytes(raw[:cut] + zlib.compress(b"\0" * (64 << 20)))  # 64 MiB for 768 bytes
     with pytest.raises(SceneError, match="inflates past"):
         read_sequence_metafile(path)
+
+
+def test_a_far_outlier_does_not_blow_up_the_stored_field() -> None:
+    from ribpath.geometry import field_bounds
+    from ribpath.scene import DisplacementFieldTransform
+    from ribpath.scene.transforms import MAX_FIELD_NODES
+
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform(-100, 100, (3000, 3))
+    lower, upper = field_bounds(np.vstack([cloud, [[1500.0, 1500.0, 1500.0]]]))
+    assert np.all(upper < 200) and np.all(lower > -200)  # the outlier is not in the box
+    plain_lower, plain_upper = field_bounds(cloud)
+    assert np.all(plain_lower <= cloud.min(0) - 15 + 1e-9)  # a clean cloud: bbox + margin
+    field = DisplacementFieldTransform.from_function(
+        lambda p: p + 1.0, [0, 0, 0], [1500, 1500, 1500], 4.0
+    )
+    size = field.field.GetSize()
+    assert size[0] * size[1] * size[2] <= MAX_FIELD_NODES
+    assert np.allclose(field.apply(np.array([[700.0, 700.0, 700.0]])), 701.0)

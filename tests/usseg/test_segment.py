@@ -106,6 +106,8 @@ def test_segment_refuses_bad_inputs(tmp_path, capsys) -> None:
 
 def test_the_real_cartilage_frame_is_cartilage_and_matches_the_papers_mask(tmp_path) -> None:
     rf = _realframe()
+    if not rf.FRAME.is_file():
+        pytest.skip("shared real frame not present")
     img, spacing = rf.frame()
     seg = CusNet().segment(img[None], spacing=spacing)
     assert CLASSES[int(seg.classes[0])] == "cartilage", seg.probabilities[0]

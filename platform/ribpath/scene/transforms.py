@@ -13,6 +13,8 @@ from scipy import ndimage
 
 from ribpath.errors import DataError
 
+MAX_FIELD_NODES = 2_000_000  # a sampled field holds at most this many grid nodes (~50 MB)
+
 
 @runtime_checkable
 class Transform(Protocol):
@@ -108,9 +110,19 @@ class DisplacementFieldTransform:
         spacing: float,
         native: dict[str, np.ndarray] | None = None,
     ) -> DisplacementFieldTransform:
-        """Sample ``fn(points) -> moved points`` on a grid spanning ``lower``..``upper`` (mm)."""
+        """Sample ``fn(points) -> moved points`` on a grid spanning ``lower``..``upper`` (mm),
+        at ``spacing`` or, where that would pass ``MAX_FIELD_NODES``, the coarser spacing that
+        does not (memory stays bounded whatever the box)."""
         lower, upper = np.asarray(lower, float), np.asarray(upper, float)
-        size = np.maximum(np.ceil((upper - lower) / spacing).astype(int) + 1, 2)
+        if not (np.isfinite(lower).all() and np.isfinite(upper).all() and spacing > 0):
+            raise DataError("displacement field: the box and spacing must be finite")
+        def grid_size(step: float) -> np.ndarray:
+            return np.maximum(np.ceil((upper - lower) / step).astype(int) + 1, 2)
+
+        size = grid_size(spacing)
+        while np.prod(size.astype(float)) > MAX_FIELD_NODES:
+            spacing *= 1.05
+            size = grid_size(spacing)
         zz, yy, xx = np.meshgrid(*(np.arange(s) for s in size[::-1]), indexing="ij")
         grid = np.stack([xx, yy, zz], axis=-1).reshape(-1, 3) * spacing + lower
         disp = np.asarray(fn(grid), float) - grid  # type: ignore[operator]
