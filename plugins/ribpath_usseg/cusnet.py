@@ -24,7 +24,7 @@ import torch.nn.functional as F
 
 from .data import BONE_VALUE, CARTILAGE, CLASSES, MASK_VALUES, to_input
 from .nets import Classifier, FineNet, MaskVAE, coarse_net, unet
-from .shape import BAND_PX, Snapper, fuse, plausible
+from .shape import BAND_PX, Snapper, plausible, repair
 from .weights import SHIPPED, grid_spacing, load_config, load_part
 
 MULTIPLE = 16  # the networks' output stride: a canvas side is a multiple of it
@@ -212,7 +212,7 @@ class CusNet:
                 canvas = torch.zeros(1, 1, rows, cols)
                 canvas[..., y : y + wh, x : x + ww] = prior[j]
                 up = F.interpolate(canvas, size=(h, w), mode="bilinear")[0, 0].numpy() >= 0.5
-                binary[k] = fuse(binary[k], up, band)
+                binary[k], bad[k] = repair(binary[k], up, band)
         return binary, bad
 
 

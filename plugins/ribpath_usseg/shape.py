@@ -20,6 +20,7 @@ from .nets import MaskVAE
 MIN_FRAGMENT = 0.2  # a region under this fraction of the largest one is a fragment
 MAX_REGIONS = 4  # a frame crosses at most this many cartilages
 BAND_PX = 8  # fuse: within this many frame pixels (of 320) of the prior's edge the mask stays
+AGREEMENT = 0.5  # a snapped shape repairs a mask only if their Dice is at least this
 
 
 def plausible(mask: np.ndarray, min_pixels: int = 12) -> bool:
@@ -112,3 +113,28 @@ def fuse(observed: np.ndarray, prior: np.ndarray, band: int = BAND_PX) -> np.nda
     near = binary_dilation(prior, iterations=band)
     core = binary_erosion(prior, iterations=band)
     return binary_fill_holes((observed & near) | core)
+
+
+def repair(observed: np.ndarray, prior: np.ndarray, band: int = BAND_PX) -> tuple[np.ndarray, bool]:
+    """The VAE's repair of an implausible mask, when the snapped shape is a repair: ``fuse``
+    if the prior and the mask (its fragments dropped) agree (Dice >= ``AGREEMENT``). Otherwise
+    the nearest valid shape is another shape altogether (a frame unlike the VAE's training
+    masks), and the mask itself is made plausible instead: fragments dropped, holes filled.
+    Returns the mask and whether the prior was used."""
+    cleaned = drop_fragments(observed)
+    total = cleaned.sum() + prior.sum()
+    dice = 2 * (cleaned & prior).sum() / total if total else 0.0
+    if dice >= AGREEMENT:
+        return fuse(observed, prior, band), True
+    return cleaned, False
+
+
+def drop_fragments(mask: np.ndarray) -> np.ndarray:
+    """``mask`` without its fragments (regions under ``MIN_FRAGMENT`` of the largest), holes
+    filled."""
+    labels, n = label(mask)
+    if n == 0:
+        return mask.copy()
+    areas = np.bincount(labels.ravel())[1:]
+    keep = np.flatnonzero(areas >= MIN_FRAGMENT * areas.max()) + 1
+    return binary_fill_holes(np.isin(labels, keep))
