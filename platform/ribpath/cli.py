@@ -15,7 +15,7 @@ from typing import Any, NoReturn
 
 from rich.console import Console
 
-from ribpath import __version__
+from ribpath import __version__, toolkit_log
 from ribpath.errors import RibpathError
 from ribpath.outputs import claim, refuse_inside
 from ribpath.registry import ENV_PLUGINS, Registry, params_schema, plugin_filter
@@ -426,6 +426,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminate)  # like Ctrl-C: saves clean up, locks release
+    toolkit_log.install()
     try:
         flag = _plugins_flag(argv)
         if flag is not None:

@@ -9,6 +9,7 @@ import numpy as np
 import pyvista as pv
 import SimpleITK as sitk
 
+from ribpath import toolkit_log
 from ribpath.errors import RibpathError, SceneError
 from ribpath.plus import PLUS_SUFFIXES, is_plus_file, read_recording
 from ribpath.scene import LinearTransform, Node, Scene
@@ -234,9 +235,10 @@ def _polydata_points(p: FsPath) -> pv.PolyData:
     its ``label`` array and names when it carries them (labelled clouds, as ribpath writes)."""
     from ribpath.scene.storage import to_lps
 
+    toolkit_log.clear()
     data = pv.read(p)
     if data.n_points == 0:
-        raise SceneError(f"{p}: holds no points")
+        raise SceneError(toolkit_log.with_cause(f"{p}: holds no points"))
     out = pv.PolyData(np.asarray(data.points, float))
     if "SPACE" in data.field_data:
         out.field_data["SPACE"] = data.field_data["SPACE"]

@@ -170,7 +170,9 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
                 "support": a.get("support", ""),
                 "shadow": a.get("shadow", ""),
                 "error (mm)": round(s["error_mm"], 2) if "error_mm" in s else "",
-                "truly in window": {True: "yes", False: "no"}.get(s.get("in_window"), ""),
+                "truly in window": {"in": "yes", "outside": "no", "unknown": "unknown"}.get(
+                    s.get("window"), ""
+                ),
             }
         )
     sections = [
@@ -190,6 +192,11 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
                 f"; in window {table['in_window_rate']:.0%}; truly outside "
                 f"{table['outside_window']}, flagged {table['outside_flagged']}"
             )
+            if table.get("unknown_window"):
+                text += (
+                    f"; unknown (no bone in reach) {table['unknown_window']}, "
+                    f"flagged {table['unknown_flagged']}"
+                )
         if "surface_error_mm" in table:
             text += f"; dense surface error {table['surface_error_mm']['mean']:.2f} mm"
         sections.append(

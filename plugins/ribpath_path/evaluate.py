@@ -1,9 +1,10 @@
 """Scoring a transferred path against the patient's ground truth.
 
 Waypoints are matched by id. The error is the Euclidean distance to the true waypoint; the
-window is checked again, now against the true cartilage and sternum surface, which gives
-``in_window_rate`` and whether the transfer's own safety flags caught every waypoint that is
-truly off the window.
+window is checked again, now against the true cartilage and sternum surface: each waypoint is
+truly in the window, outside it, or unknown (a clear beam with no bone on one side in reach,
+as when a registration lands far off the patient). ``in_window_rate`` counts only the first;
+the flags are scored on whether they caught every waypoint that is not truly in the window.
 """
 
 from __future__ import annotations
@@ -47,7 +48,13 @@ def score_path(path: Path, truth: Path, surface: np.ndarray | None, probe: Probe
         if tree is not None and w.direction is not None and "aperture" in w.attrs:
             win = check(tree, w.position, w.direction, np.asarray(w.attrs["aperture"]), probe)
             clear = win.clearance_mm if np.isfinite(win.clearance_mm) else None
-            row.update(in_window=win.in_window, shadow=win.shadow, clearance_mm=clear)
+            status = win.status
+            row.update(
+                window=status,
+                in_window={"in": True, "outside": False}.get(status),
+                shadow=win.shadow,
+                clearance_mm=clear,
+            )
         rows.append(row)
     errors = np.array([r["error_mm"] for r in rows])
     out: dict[str, Any] = {
@@ -56,13 +63,16 @@ def score_path(path: Path, truth: Path, surface: np.ndarray | None, probe: Probe
         "unmatched": sorted({w.id for w in path.waypoints} - set(true)),
         "missing": sorted(set(true) - {w.id for w in path.waypoints}),
     }
-    judged = [r for r in rows if "in_window" in r]
+    judged = [r for r in rows if "window" in r]
     if judged:
-        out["in_window_rate"] = float(np.mean([r["in_window"] for r in judged]))
-        outside = [r for r in judged if not r["in_window"]]
-        out["outside_window"] = len(outside)
-        out["outside_flagged"] = sum(r["safe"] is False for r in outside)
-        out["false_alarms"] = sum(r["safe"] is False for r in judged if r["in_window"])
+        status = [r["window"] for r in judged]
+        out["in_window_rate"] = status.count("in") / len(judged)
+        out["outside_window"] = status.count("outside")
+        out["unknown_window"] = status.count("unknown")
+        off = [r for r in judged if r["window"] != "in"]  # what a flag must catch
+        out["outside_flagged"] = sum(r["safe"] is False for r in off if r["window"] == "outside")
+        out["unknown_flagged"] = sum(r["safe"] is False for r in off if r["window"] == "unknown")
+        out["false_alarms"] = sum(r["safe"] is False for r in judged if r["window"] == "in")
     return out
 
 

@@ -7,6 +7,11 @@ shadowed when any bone or cartilage point lies within the elevation slab around 
 centre line is clear and no more than ``max_shadow`` of the aperture is shadowed (an aperture
 end over the sternum beside a medial waypoint shadows up to a third of it). The clearance is
 the gap between the beam slab and the nearest bone under the aperture's central half.
+
+A clear beam is only a window when bone brackets it: bone under the aperture on both sides of
+the beam slab, within ``bracket_mm`` of it. A clear beam with nothing on one side is *unknown*
+(no bone support in reach), never "in the window": a registration far off the patient sees no
+bone at all.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ class Probe:
     elements: int = 32
     max_shadow: float = 0.5
     margin_mm: float = 0.0  # bone counts this much beyond the slab (a cloud's unseen edges)
+    bracket_mm: float = 25.0  # bone this near on both sides makes a clear beam a window
 
 
 @dataclass(frozen=True)
@@ -36,6 +42,14 @@ class Window:
     shadow: float  # share of the aperture's lines that meet bone
     centre_clear: bool  # the probe's centre line meets no bone
     in_window: bool
+    bracketed: bool = False  # bone under the aperture on both sides of the slab, within reach
+
+    @property
+    def status(self) -> str:
+        """'in', 'outside' or 'unknown' (clear, but no bone on one side to make it a window)."""
+        if not self.in_window:
+            return "outside"
+        return "in" if self.bracketed else "unknown"
 
 
 def probe_frame(beam: np.ndarray, aperture: np.ndarray) -> np.ndarray:
@@ -51,7 +65,8 @@ def check(
 ) -> Window:
     """The window at one waypoint against the bone points held by ``tree``."""
     half = probe.aperture_mm / 2
-    reach = float(np.sqrt(half**2 + probe.depth_mm**2 + (probe.elevation_mm + 20) ** 2))
+    side = max(probe.elevation_mm + 20, probe.elevation_mm / 2 + probe.bracket_mm)
+    reach = float(np.sqrt(half**2 + probe.depth_mm**2 + side**2))
     near = tree.data[tree.query_ball_point(position, reach)]
     local = (near - position) @ probe_frame(beam, aperture).T
     u, v, w = local.T
@@ -69,4 +84,7 @@ def check(
     hit = np.abs(u[in_slab][None, :] - centres[:, None]) <= width
     shadow = float(hit.any(axis=1).mean()) if in_slab.any() else 0.0
     centre_clear = not bool((in_slab & (np.abs(u) <= max(slab, POINT_TOLERANCE_MM))).any())
-    return Window(clearance, shadow, centre_clear, centre_clear and shadow <= probe.max_shadow)
+    near_side = np.abs(v) <= slab + probe.bracket_mm
+    bracketed = bool((near_side & (v < -slab)).any() and (near_side & (v > slab)).any())
+    in_window = centre_clear and shadow <= probe.max_shadow
+    return Window(clearance, shadow, centre_clear, in_window, bracketed)

@@ -127,7 +127,7 @@ def test_a_far_outlier_does_not_blow_up_the_stored_field() -> None:
     cloud = rng.uniform(-100, 100, (3000, 3))
     lower, upper = field_bounds(np.vstack([cloud, [[1500.0, 1500.0, 1500.0]]]))
     assert np.all(upper < 200) and np.all(lower > -200)  # the outlier is not in the box
-    plain_lower, plain_upper = field_bounds(cloud)
+    plain_lower, _ = field_bounds(cloud)
     assert np.all(plain_lower <= cloud.min(0) - 15 + 1e-9)  # a clean cloud: bbox + margin
     field = DisplacementFieldTransform.from_function(
         lambda p: p + 1.0, [0, 0, 0], [1500, 1500, 1500], 4.0
@@ -135,3 +135,17 @@ def test_a_far_outlier_does_not_blow_up_the_stored_field() -> None:
     size = field.field.GetSize()
     assert size[0] * size[1] * size[2] <= MAX_FIELD_NODES
     assert np.allclose(field.apply(np.array([[700.0, 700.0, 700.0]])), 701.0)
+
+
+def test_vtk_s_own_log_is_folded_into_one_error_line(tmp_path, capfd):
+    bad = tmp_path / "cloud.vtp"
+    bad.write_text('<VTKFile type="PolyData" version="1.0"><PolyData><Piece NumberOfPoints="5">')
+    good = tmp_path / "fixed.txt"
+    np.savetxt(good, np.random.default_rng(0).random((20, 3)) * 50)
+    out_dir = str(tmp_path / "out")
+    code = main(["register", str(bad), str(good), "--method", "registration.icp", "-o", out_dir])
+    out, err = capfd.readouterr()
+    assert code == 1
+    lines = [line for line in (out + err).splitlines() if line.strip()]
+    assert len(lines) == 1, lines  # VTK's dozen coloured lines stay off the terminal
+    assert "cloud.vtp" in lines[0] and "VTK: Error parsing XML" in lines[0]

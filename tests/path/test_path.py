@@ -157,6 +157,18 @@ def test_a_bad_transform_gets_every_waypoint_off_the_window_flagged(registry, su
     assert all({"over_bone", "shadowed"} & set(w.attrs["flags"]) for w in unsafe)
 
 
+def test_a_registration_far_off_the_patient_is_unknown_never_in_the_window(registry, subject):
+    template, patient, truth_map = subject
+    far = np.eye(4)
+    far[:3, 3] = (630.0, 0.0, 0.0)  # nowhere near any bone of the patient
+    out = _transfer(registry, template, patient, LinearTransform(truth_map.matrix @ far))
+    table = _evaluate(registry, patient, out["waypoints"])
+    n = len(out["waypoints"].waypoints)
+    assert table["in_window_rate"] == 0.0
+    assert table["unknown_window"] == n and table["outside_window"] == 0
+    assert table["unknown_flagged"] == n  # nothing to support them: every one unsafe
+
+
 def test_waypoints_next_to_a_branch_the_sweep_missed_are_unsupported(registry, subject):
     template, patient, truth_map = subject
     surface = patient.get("gt_cartilage_surface").data

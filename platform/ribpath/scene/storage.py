@@ -24,6 +24,7 @@ import pyvista as pv
 import SimpleITK as sitk
 import vtk
 
+from ribpath import toolkit_log
 from ribpath.errors import DataError, SceneError
 from ribpath.scene.data import Path, Sweep, Waypoint, label_names, labelmap_names
 from ribpath.scene.transforms import DisplacementFieldTransform, LinearTransform
@@ -304,10 +305,13 @@ def _read_polydata(path: FsPath, sidecars: dict[str, FsPath]) -> pv.PolyData:
         raise SceneError(f"{path.name}: not a VTK XML PolyData file")
     reader = vtk.vtkXMLPolyDataReader()
     reader.SetFileName(str(path))
+    toolkit_log.clear()
     reader.Update()
     out = reader.GetOutput()
     if reader.GetErrorCode() or out is None or out.GetNumberOfPoints() == 0:
-        raise SceneError(f"{path.name}: VTK could not read points from the file")
+        raise SceneError(
+            toolkit_log.with_cause(f"{path.name}: VTK could not read points from the file")
+        )
     return to_lps(pv.wrap(out), path)
 
 

@@ -116,6 +116,7 @@ class DisplacementFieldTransform:
         lower, upper = np.asarray(lower, float), np.asarray(upper, float)
         if not (np.isfinite(lower).all() and np.isfinite(upper).all() and spacing > 0):
             raise DataError("displacement field: the box and spacing must be finite")
+
         def grid_size(step: float) -> np.ndarray:
             return np.maximum(np.ceil((upper - lower) / step).astype(int) + 1, 2)
 
