@@ -1,4 +1,4 @@
-"""The ``ribpath`` command line (commands in DESIGN.md's CLI contract; plugins add more)."""
+"""The ``ribpath`` command line: the host's commands; plugins add more through ``ribpath_cli``."""
 
 from __future__ import annotations
 

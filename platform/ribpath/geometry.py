@@ -51,11 +51,6 @@ def nearest_distances(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return cKDTree(np.asarray(reference, float)).query(np.asarray(points, float))[0]
 
 
-def chamfer(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric mean nearest-neighbour distance between two clouds (mm)."""
-    return float((nearest_distances(a, b).mean() + nearest_distances(b, a).mean()) / 2)
-
-
 def interpolate_poses(times: np.ndarray, poses: np.ndarray, at: np.ndarray) -> np.ndarray:
     """Rigid poses (N, 4, 4) at times ``times`` sampled at ``at``: positions linearly,
     rotations by SLERP (``at`` must lie within ``times``)."""

@@ -169,9 +169,6 @@ class Registry:
             raise PluginError(f"method '{method_id}' implements stage '{m.stage}', not '{stage}'")
         return m
 
-    def for_stage(self, stage: str) -> list[Method]:
-        return [m for m in self.methods.values() if m.stage == stage]
-
     @staticmethod
     def make_params(method: Method, values: Mapping[str, Any], where: str) -> Params:
         """Validate ``values`` against the method's params model; one line on error."""

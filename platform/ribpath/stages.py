@@ -1,22 +1,18 @@
 """The stages of the chain: what each reads and writes, its params base, and the Method type.
 
-A stage names its inputs and outputs as *ports*; each port is bound to a well-known scene node id
-(DESIGN.md), so independently written methods fit together. A method only sees plain data
-(``inputs[port]``) and returns plain data (``outputs[port]``); the host moves it in and out of
-the scene, validates it and records provenance.
+A stage names its inputs and outputs as *ports*; each port is bound to a well-known scene node
+id (listed in docs/formats.md), so independently written methods fit together. A method only
+sees plain data (``inputs[port]``) and returns plain data (``outputs[port]``); the host moves it
+in and out of the scene, validates it and records provenance.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol, TypedDict
+from typing import Any
 
-import pyvista as pv
-import SimpleITK as sitk
 from pydantic import BaseModel, ConfigDict, Field, model_validator
-
-from ribpath.scene import LinearTransform, Node, Path, Sweep, Transform
 
 
 class Params(BaseModel):
@@ -60,7 +56,6 @@ class Stage:
     summary: str
     inputs: dict[str, Port]
     outputs: dict[str, Port]
-    protocol: type
 
 
 @dataclass(frozen=True)
@@ -82,141 +77,8 @@ class Method:
     version: str = field(default="", compare=False)
 
 
-# ------------------------------------------------------------------ typed views of the ports
-# Method authors can annotate with these; the host checks kinds at run time.
-
-
-class Extras(TypedDict, total=False):
-    metrics: dict[str, float]
-    diagnostics: dict[str, Any]
-    meta: dict[str, dict[str, Any]]
-
-
-class SourceOutputs(Extras):
-    nodes: list[Node]
-
-
-class CtInputs(TypedDict, total=False):
-    ct: sitk.Image
-    gt_labels: sitk.Image
-    gt_cartilage_surface: pv.PolyData
-
-
-class CtOutputs(Extras, total=False):
-    cartilage_points: pv.PolyData
-    bone_mesh: pv.PolyData
-    ct_labels: sitk.Image
-
-
-class PlanningInputs(TypedDict, total=False):
-    cartilage_points: pv.PolyData
-    gt_waypoints: Path
-
-
-class PlanningOutputs(Extras):
-    waypoints: Path
-
-
-class SegmentationInputs(TypedDict, total=False):
-    sweep: Sweep
-    gt_masks: Sweep
-    gt_classes: dict
-
-
-class SegmentationOutputs(Extras):
-    masks: Sweep
-    classes: dict
-
-
-class CompoundingInputs(TypedDict, total=False):
-    sweep: Sweep
-    masks: Sweep
-    classes: dict
-    gt_surface: pv.PolyData
-
-
-class CompoundingOutputs(Extras):
-    volume: sitk.Image
-    points: pv.PolyData
-
-
-class PairInputs(TypedDict, total=False):
-    moving: pv.PolyData
-    fixed: pv.PolyData
-    initial: LinearTransform
-
-
-class AlignmentOutputs(Extras):
-    transform: LinearTransform
-
-
-class RegistrationOutputs(Extras):
-    transform: Transform
-    moved: pv.PolyData
-
-
-class TransferInputs(TypedDict, total=False):
-    waypoints: Path
-    moving: pv.PolyData
-    transform: Transform
-    fixed: pv.PolyData
-
-
-class TransferOutputs(Extras):
-    waypoints: Path
-
-
-class EvaluationInputs(TypedDict, total=False):
-    waypoints: Path
-    gt_waypoints: Path
-    moved: pv.PolyData
-    gt_surface: pv.PolyData
-    transform: Transform
-    template_gt_surface: pv.PolyData
-
-
-class EvaluationOutputs(Extras):
-    table: dict
-
-
-class SourceMethod(Protocol):
-    def __call__(self, inputs: Mapping[str, Any], params: Any) -> SourceOutputs: ...
-
-
-class CtExtractionMethod(Protocol):
-    def __call__(self, inputs: CtInputs, params: Any) -> CtOutputs: ...
-
-
-class PathPlanningMethod(Protocol):
-    def __call__(self, inputs: PlanningInputs, params: Any) -> PlanningOutputs: ...
-
-
-class SegmentationMethod(Protocol):
-    def __call__(self, inputs: SegmentationInputs, params: Any) -> SegmentationOutputs: ...
-
-
-class CompoundingMethod(Protocol):
-    def __call__(self, inputs: CompoundingInputs, params: Any) -> CompoundingOutputs: ...
-
-
-class AlignmentMethod(Protocol):
-    def __call__(self, inputs: PairInputs, params: Any) -> AlignmentOutputs: ...
-
-
-class RegistrationMethod(Protocol):
-    def __call__(self, inputs: PairInputs, params: Any) -> RegistrationOutputs: ...
-
-
-class TransferMethod(Protocol):
-    def __call__(self, inputs: TransferInputs, params: Any) -> TransferOutputs: ...
-
-
-class EvaluationMethod(Protocol):
-    def __call__(self, inputs: EvaluationInputs, params: Any) -> EvaluationOutputs: ...
-
-
-def _s(name: str, summary: str, protocol: type, inputs: dict, outputs: dict) -> Stage:
-    return Stage(name, summary, inputs, outputs, protocol)
+def _s(name: str, summary: str, inputs: dict, outputs: dict) -> Stage:
+    return Stage(name, summary, inputs, outputs)
 
 
 STAGES: dict[str, Stage] = {
@@ -225,14 +87,12 @@ STAGES: dict[str, Stage] = {
         _s(
             "source",
             "make a scene from nothing but a seed (e.g. the phantom)",
-            SourceMethod,
             {},
             {},
         ),
         _s(
             "ct_extraction",
             "CT in HU -> labelled cartilage points, bone mesh, labels",
-            CtExtractionMethod,
             {
                 "ct": Port("ct", "image", "template"),
                 "segmentation": Port("ct_segmentation", "labelmap", "template", optional=True),
@@ -250,7 +110,6 @@ STAGES: dict[str, Stage] = {
         _s(
             "path_planning",
             "labelled cartilage points -> intercostal waypoints",
-            PathPlanningMethod,
             {
                 "cartilage_points": Port("cartilage_points", "points", "template"),
                 "gt_waypoints": Port("template_gt_waypoints", "path", "template", optional=True),
@@ -260,7 +119,6 @@ STAGES: dict[str, Stage] = {
         _s(
             "us_segmentation",
             "B-mode sweep -> per-frame masks and classes",
-            SegmentationMethod,
             {
                 "sweep": Port("sweep", "sweep", "patient"),
                 "gt_masks": Port("gt_sweep_masks", "sweep", "patient", optional=True),
@@ -271,7 +129,6 @@ STAGES: dict[str, Stage] = {
         _s(
             "compounding",
             "tracked frames + masks -> volume and cartilage points P_us",
-            CompoundingMethod,
             {
                 "sweep": Port("sweep", "sweep", "patient"),
                 "masks": Port("us_masks", "sweep", "patient"),
@@ -286,7 +143,6 @@ STAGES: dict[str, Stage] = {
         _s(
             "alignment",
             "coarse rigid template -> patient alignment",
-            AlignmentMethod,
             {
                 "moving": Port("cartilage_points", "points", "template"),
                 "fixed": Port("us_points", "points", "patient"),
@@ -296,7 +152,6 @@ STAGES: dict[str, Stage] = {
         _s(
             "registration",
             "template -> patient registration of the cartilage clouds",
-            RegistrationMethod,
             {
                 "moving": Port("cartilage_points", "points", "template"),
                 "fixed": Port("us_points", "points", "patient"),
@@ -310,7 +165,6 @@ STAGES: dict[str, Stage] = {
         _s(
             "path_transfer",
             "template waypoints -> patient waypoints through a transform",
-            TransferMethod,
             {
                 "waypoints": Port("template_waypoints", "path", "template"),
                 "moving": Port("cartilage_points", "points", "template"),
@@ -322,7 +176,6 @@ STAGES: dict[str, Stage] = {
         _s(
             "evaluation",
             "score the chain against ground truth when the scene has it",
-            EvaluationMethod,
             {
                 "waypoints": Port("patient_waypoints", "path", "patient"),
                 "gt_waypoints": Port("gt_waypoints", "path", "patient", optional=True),

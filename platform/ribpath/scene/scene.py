@@ -146,9 +146,6 @@ class Scene:
         except KeyError:
             raise SceneError(f"scene has no node '{node_id}'") from None
 
-    def remove(self, node_id: str) -> None:
-        self._nodes.pop(node_id, None)
-
     def __contains__(self, node_id: object) -> bool:
         return node_id in self._nodes
 

@@ -49,21 +49,12 @@ class LinearTransform:
     def identity(cls) -> LinearTransform:
         return cls(np.eye(4))
 
-    @property
-    def is_rigid(self) -> bool:
-        r = self.matrix[:3, :3]
-        return bool(np.allclose(r.T @ r, np.eye(3), atol=1e-6) and np.linalg.det(r) > 0)
-
     def apply(self, points: np.ndarray) -> np.ndarray:
         pts = _as_points(points)
         return pts @ self.matrix[:3, :3].T + self.matrix[:3, 3]
 
     def inverse(self) -> LinearTransform:
         return LinearTransform(np.linalg.inv(self.matrix))
-
-    def compose(self, first: LinearTransform) -> LinearTransform:
-        """The transform that applies ``first``, then ``self``."""
-        return LinearTransform(self.matrix @ first.matrix)
 
     def to_sitk(self) -> sitk.AffineTransform:
         t = sitk.AffineTransform(3)
