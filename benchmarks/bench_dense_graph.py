@@ -25,8 +25,9 @@ import numpy as np
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import label_names, labelled_points
-from ribpath_reg_dense_graph import DenseGraphParams, branch_index, label_groups, run_dense_graph
+from ribpath_reg_dense_graph import DenseGraphParams
 from ribpath_reg_dense_graph.graph import template_graph
+from ribpath_reg_dense_graph.method import branch_index, label_groups, run_dense_graph
 from ribpath_reg_dense_graph.som import fit_som
 
 

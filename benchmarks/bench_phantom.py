@@ -16,9 +16,9 @@ import numpy as np
 import SimpleITK as sitk
 
 from ribpath.scene import Node, Scene
-from ribpath_phantom import make_anatomy
 from ribpath_phantom.anatomy import label_names
 from ribpath_phantom.ct import render_ct
+from ribpath_phantom.method import make_anatomy
 from ribpath_phantom.truth import cartilage_surface, waypoints
 
 

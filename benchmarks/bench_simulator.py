@@ -19,9 +19,9 @@ import numpy as np
 import realframe
 from PIL import Image
 
-from ribpath_phantom import make_anatomy
 from ribpath_phantom.anatomy import body_to_robot
 from ribpath_phantom.bmode import CLASSES, Settings, bmode, label_frames, masks_and_classes
+from ribpath_phantom.method import make_anatomy
 from ribpath_phantom.realism import regions_from_annotation, regions_from_labels, statistics
 from ribpath_phantom.scan import Probe, acquire
 

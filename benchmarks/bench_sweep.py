@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
-from ribpath_phantom import make_anatomy
 from ribpath_phantom.anatomy import body_to_robot
 from ribpath_phantom.bmode import Settings, bmode, label_frames, masks_and_classes
+from ribpath_phantom.method import make_anatomy
 from ribpath_phantom.scan import Probe, acquire
 from ribpath_phantom.sweep import BATCH
 

@@ -15,8 +15,10 @@ import time
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import Scene
-from ribpath_compound import CompoundParams, run_compound
-from ribpath_usseg import CusNetParams, GroundTruthParams, run_cusnet, run_ground_truth
+from ribpath_compound import CompoundParams
+from ribpath_compound.method import run_compound
+from ribpath_usseg import CusNetParams, GroundTruthParams
+from ribpath_usseg.method import run_cusnet, run_ground_truth
 
 
 def main() -> None:

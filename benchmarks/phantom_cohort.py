@@ -12,7 +12,7 @@ import argparse
 import numpy as np
 
 from ribpath.geometry import kabsch
-from ribpath_phantom import make_anatomy
+from ribpath_phantom.method import make_anatomy
 from ribpath_phantom.truth import SPACES, cartilage_surface, waypoints
 
 

@@ -79,7 +79,7 @@ def phantom() -> None:
 
     from ribpath.pipeline import run_source
     from ribpath.registry import Registry
-    from ribpath_phantom import make_anatomy
+    from ribpath_phantom.method import make_anatomy
     from ribpath_phantom.truth import cartilage_surface, structure_meshes, waypoints
 
     images = HERE / "images"
@@ -155,8 +155,8 @@ def simulator() -> None:
 
     from ribpath.pipeline import run_source
     from ribpath.registry import Registry
-    from ribpath_phantom import make_anatomy
     from ribpath_phantom.bmode import CLASSES
+    from ribpath_phantom.method import make_anatomy
     from ribpath_phantom.truth import structure_meshes
 
     images = HERE / "images"
@@ -234,11 +234,12 @@ def usseg() -> None:
     """CUS-Net's masks on an unseen sweep, and the VAE repairing decayed masks."""
     import numpy as np
 
-    from ribpath_usseg import CusNetParams, run_cusnet
+    from ribpath_usseg import CusNetParams
     from ribpath_usseg.cusnet import CusNet
     from ribpath_usseg.data import CARTILAGE, class_indices
     from ribpath_usseg.evaluate import vae_on_decayed
     from ribpath_usseg.figures import overlay_frames, vae_examples
+    from ribpath_usseg.method import run_cusnet
 
     scene = _unseen_patient()
     inputs = {
@@ -261,9 +262,11 @@ def compounding() -> None:
     """P_us from true masks over the patient's true cartilage surface, and volume slices."""
     from ribpath.render.views import render_3d
     from ribpath.scene import Node
-    from ribpath_compound import CompoundParams, run_compound
+    from ribpath_compound import CompoundParams
     from ribpath_compound.figures import volume_slices
-    from ribpath_usseg import GroundTruthParams, run_ground_truth
+    from ribpath_compound.method import run_compound
+    from ribpath_usseg import GroundTruthParams
+    from ribpath_usseg.method import run_ground_truth
 
     scene = _unseen_patient(2400)
     inputs = {
@@ -291,8 +294,9 @@ def dense_graph() -> None:
     from ribpath.pipeline import run_source
     from ribpath.registry import Registry
     from ribpath.scene import label_names, labelled_points
-    from ribpath_reg_dense_graph import DenseGraphParams, run_dense_graph
+    from ribpath_reg_dense_graph import DenseGraphParams
     from ribpath_reg_dense_graph.figures import graphs_png
+    from ribpath_reg_dense_graph.method import run_dense_graph
 
     reg = Registry(only={"ribpath_phantom", "ribpath_align"})
     template = run_source(reg, "phantom.template", {"seed": 700, "spacing_mm": 4.0})

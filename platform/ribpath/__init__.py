@@ -12,17 +12,19 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0+unknown"
 
 from ribpath.errors import DataError, MethodError, ParamsError, RibpathError, SceneError
-from ribpath.hookspecs import hookimpl
+from ribpath.hookspecs import Commands, ReportSection, hookimpl
 from ribpath.stages import STAGES, Method, Params, Port, Stage
 
 __all__ = [
     "STAGES",
+    "Commands",
     "DataError",
     "Method",
     "MethodError",
     "Params",
     "ParamsError",
     "Port",
+    "ReportSection",
     "RibpathError",
     "SceneError",
     "Stage",

@@ -17,10 +17,7 @@ from handing the edge of one cartilage to its neighbour.
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 from pydantic import Field
-from scipy.spatial import cKDTree
-from sklearn.cluster import DBSCAN
 
 from ribpath.geometry import nearest_distances, pca_frame
 from ribpath.stages import Params
@@ -49,6 +46,8 @@ class PairingParams(Params):
 
 def pieces(points: np.ndarray, eps_mm: float, min_points: int) -> list[np.ndarray]:
     """Index arrays of the connected pieces (DBSCAN) of one side's cartilage points."""
+    from sklearn.cluster import DBSCAN  # loaded on use: methods declare PairingParams early
+
     if len(points) < min_points:
         return []
     labels = DBSCAN(eps=eps_mm, min_samples=4).fit_predict(points)
@@ -64,6 +63,8 @@ def match(
 ) -> dict[str, np.ndarray]:
     """Indices into ``points`` of each template branch's share of ``parts``; points farther
     than ``gate_mm`` from every branch are left out."""
+    from scipy.spatial import cKDTree
+
     names = list(template)
     if not names:
         return {}
@@ -93,6 +94,8 @@ def _icp(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.ndarray:
     """Rigid ICP (open3d, point to point) of ``points`` (at most ``ICP_POINTS`` of them, evenly
     picked) onto ``template``: pairs within twice ``max_mm`` first, then within ``max_mm``;
     all of ``points`` moved."""
+    import open3d as o3d
+
     step = max(1, len(points) // ICP_POINTS)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[::step]))
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template))

@@ -9,7 +9,6 @@ import signal
 import sys
 import threading
 import traceback
-from collections.abc import Callable
 from pathlib import Path as FsPath
 from typing import Any, NoReturn
 
@@ -17,10 +16,10 @@ from rich.console import Console
 
 from ribpath import __version__, toolkit_log
 from ribpath.errors import RibpathError
+from ribpath.hookspecs import Commands, Handler
 from ribpath.outputs import claim, refuse_inside
 from ribpath.registry import ENV_PLUGINS, Registry, params_schema, plugin_filter
 
-Handler = Callable[[argparse.Namespace, Registry], int]
 console = Console(stderr=True, highlight=False, soft_wrap=True)
 FORCE_HELP = "replace a scene this command did not write (files it does not list are kept)"
 
@@ -31,23 +30,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         console.print(f"error: {self.prog}: {message} (see {self.prog} --help)", markup=False)
         raise SystemExit(2)
-
-
-class Commands:
-    """What ``ribpath_cli`` receives: a way to add (sub-)commands."""
-
-    def __init__(self, sub: argparse._SubParsersAction, groups: dict[str, Any]) -> None:
-        self._sub, self._groups = sub, groups
-
-    def add(
-        self, name: str, help: str, handler: Handler, parent: str | None = None
-    ) -> argparse.ArgumentParser:
-        sub = self._groups[parent] if parent else self._sub
-        if name in sub.choices:
-            raise RibpathError(f"command '{' '.join(filter(None, [parent, name]))}' exists twice")
-        parser = sub.add_parser(name, help=help, description=help)
-        parser.set_defaults(handler=handler)
-        return parser
 
 
 def _write_json(path: str | None, data: dict[str, Any]) -> None:
@@ -301,6 +283,7 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
     commands = Commands(sub, groups)
 
     p = commands.add("plugins", "list installed plugins and methods", cmd_plugins)
+    p.set_defaults(reads_data=False)  # so the toolkits need not load
     p.add_argument("--json", action="store_true", help="machine-readable output")
 
     p = commands.add("run", "run the chain on a template and a patient", cmd_run)
@@ -426,7 +409,6 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminate)  # like Ctrl-C: saves clean up, locks release
-    toolkit_log.install()
     try:
         flag = _plugins_flag(argv)
         if flag is not None:
@@ -439,6 +421,8 @@ def main(argv: list[str] | None = None) -> int:
         if not getattr(args, "handler", None):
             parser.print_help()
             return 2
+        if getattr(args, "reads_data", True):
+            toolkit_log.install()
         return int(args.handler(args, registry) or 0)
     except RibpathError as exc:
         console.print(f"error: {exc}", markup=False, style="red", soft_wrap=True)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -48,6 +47,8 @@ def pca_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def nearest_distances(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Distance from each of ``points`` to its nearest point of ``reference`` (mm)."""
+    from scipy.spatial import cKDTree  # SciPy loads on use: declarations import this module
+
     return cKDTree(np.asarray(reference, float)).query(np.asarray(points, float))[0]
 
 

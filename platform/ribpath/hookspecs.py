@@ -1,20 +1,54 @@
-"""The plugin contract: every hook a plugin may implement (documented in docs/plugin-guide.md)."""
+"""The plugin contract: every hook a plugin may implement, and the types the hooks receive and
+return (``Commands``, ``ReportSection``); documented in docs/plugin-guide.md."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import argparse
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import pluggy
 
+from ribpath.errors import RibpathError
+
 if TYPE_CHECKING:
-    from ribpath.cli import Commands
-    from ribpath.render.report import ReportSection
     from ribpath.scene import Scene
     from ribpath.stages import Method
 
 PROJECT = "ribpath"
 hookspec = pluggy.HookspecMarker(PROJECT)
 hookimpl = pluggy.HookimplMarker(PROJECT)
+
+# a command's handler: called as handler(args, registry), returns the exit code
+Handler = Callable[[argparse.Namespace, Any], int]
+
+
+class Commands:
+    """What ``ribpath_cli`` receives: a way to add (sub-)commands."""
+
+    def __init__(self, sub: argparse._SubParsersAction, groups: dict[str, Any]) -> None:
+        self._sub, self._groups = sub, groups
+
+    def add(
+        self, name: str, help: str, handler: Handler, parent: str | None = None
+    ) -> argparse.ArgumentParser:
+        sub = self._groups[parent] if parent else self._sub
+        if name in sub.choices:
+            raise RibpathError(f"command '{' '.join(filter(None, [parent, name]))}' exists twice")
+        parser = sub.add_parser(name, help=help, description=help)
+        parser.set_defaults(handler=handler)
+        return parser
+
+
+@dataclass
+class ReportSection:
+    """A section a plugin adds to the report; every string is escaped by the host."""
+
+    title: str
+    text: str = ""
+    table: list[dict[str, Any]] | None = None
+    figures: list[bytes] = field(default_factory=list)
 
 
 @hookspec

@@ -17,10 +17,10 @@ from pydantic import BaseModel, ValidationError
 
 from ribpath import hookspecs
 from ribpath.errors import DataError, MethodError, ParamsError, PluginError
-from ribpath.scene import storage
 from ribpath.stages import STAGES, Method, Params
 
 ENV_PLUGINS = "RIBPATH_PLUGINS"
+RUN_PATH = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
 METHOD_ID = re.compile(r"[a-z][a-z0-9_]*(\.[a-z0-9][a-z0-9_-]*)+")
 
 
@@ -153,8 +153,11 @@ class Registry:
             raise PluginError(
                 f"plugin '{plugin}': method '{m.id}' params must subclass ribpath.Params"
             )
-        if not callable(m.run):
-            raise PluginError(f"plugin '{plugin}': method '{m.id}' has no callable run")
+        if not (callable(m.run) or (isinstance(m.run, str) and RUN_PATH.fullmatch(m.run))):
+            raise PluginError(
+                f"plugin '{plugin}': method '{m.id}' run must be a function or an import path "
+                f"'package.module:function', got {m.run!r}"
+            )
         return m
 
     # ------------------------------------------------------------ selection
@@ -193,9 +196,11 @@ class Registry:
         def fail(cause: str) -> MethodError:
             return MethodError(plugin=method.plugin, method=method.id, step=step, cause=cause)
 
+        from ribpath.scene.storage import validate  # the toolkits load when a method runs
+
         start = time.perf_counter()
         try:
-            out = method.run(inputs, params)
+            out = method.load()(inputs, params)
         except KeyboardInterrupt:
             raise KeyboardInterrupt(
                 f"step '{step}': method '{method.id}' (plugin '{method.plugin}')"
@@ -220,7 +225,7 @@ class Registry:
                     raise fail(f"did not return required output '{port_name}'")
                 continue
             try:
-                storage.validate(port.kind, out[port_name], out.get("meta", {}).get(port_name, {}))
+                validate(port.kind, out[port_name], out.get("meta", {}).get(port_name, {}))
             except DataError as exc:
                 raise fail(f"output '{port_name}' is invalid: {exc}") from None
         for key in ("metrics", "diagnostics"):

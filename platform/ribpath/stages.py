@@ -8,6 +8,7 @@ in and out of the scene, validates it and records provenance.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -66,15 +67,29 @@ class Method:
     output ports; it may add ``"metrics"`` (dict of numbers, e.g. against ground truth),
     ``"diagnostics"`` (iterations, residuals), both recorded with the step, and ``"meta"``
     (``{port: dict}``, merged into the output node's meta, e.g. a labelmap's label names).
+
+    ``run`` is the function or, better, its import path ``"package.module:function"``: the
+    module is imported only when the method first runs, so listing plugins, ``--help`` and
+    ``--version`` never load a plugin's heavy dependencies (torch, open3d, ...).
     """
 
     id: str
     stage: str
     params: type[Params]
-    run: Callable[[Mapping[str, Any], Any], dict[str, Any]]
+    run: Callable[[Mapping[str, Any], Any], dict[str, Any]] | str
     summary: str = ""
     plugin: str = field(default="", compare=False)
     version: str = field(default="", compare=False)
+
+    def load(self) -> Callable[[Mapping[str, Any], Any], dict[str, Any]]:
+        """The run function, importing its module now when ``run`` is an import path."""
+        if not isinstance(self.run, str):
+            return self.run
+        module, _, name = self.run.partition(":")
+        target: Any = importlib.import_module(module)
+        for part in name.split("."):
+            target = getattr(target, part)
+        return target
 
 
 def _s(name: str, summary: str, inputs: dict, outputs: dict) -> Stage:

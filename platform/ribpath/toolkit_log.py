@@ -14,12 +14,10 @@ from __future__ import annotations
 import logging
 import re
 import warnings
-
-import SimpleITK as sitk
-import vtk
+from typing import Any
 
 _MESSAGES: list[str] = []
-_WINDOW: list[vtk.vtkOutputWindow] = []  # the installed window, kept alive
+_WINDOW: list[Any] = []  # the installed vtkOutputWindow, kept alive
 _VTK_TEXT = re.compile(r"^\w+: In .+?, line \d+\s*\n\w+ \(0x[0-9a-fA-F]+\):\s*", re.DOTALL)
 
 
@@ -27,11 +25,6 @@ def _one_line(text: str) -> str:
     """VTK's 'ERROR: In file.cxx, line N\\nvtkClass (0x..): message' as its message alone."""
     text = _VTK_TEXT.sub("", text.strip())
     return " ".join(text.split("\n", 1)[0].split())
-
-
-@vtk.calldata_type(vtk.VTK_STRING)
-def _on_vtk(_obj: object, _event: str, text: str) -> None:
-    _MESSAGES.append(_one_line(text))
 
 
 class _Collect(logging.Handler):
@@ -42,9 +35,17 @@ class _Collect(logging.Handler):
 
 
 def install() -> None:
-    """Route VTK's output and ITK's warnings away from the terminal (idempotent)."""
+    """Route VTK's output and ITK's warnings away from the terminal (idempotent). It imports
+    VTK and SimpleITK, so commands that read or write no data need not call it."""
     if _WINDOW:
         return
+    import SimpleITK as sitk
+    import vtk
+
+    @vtk.calldata_type(vtk.VTK_STRING)
+    def _on_vtk(_obj: object, _event: str, text: str) -> None:
+        _MESSAGES.append(_one_line(text))
+
     window = vtk.vtkStringOutputWindow()
     window.AddObserver("ErrorEvent", _on_vtk)
     window.AddObserver("WarningEvent", _on_vtk)

@@ -5,19 +5,17 @@ point cloud P_ct (cartilages L2..L5, R2..R5 and the sternum, Poisson-disk sample
 mesh and a labelmap. Non-calcified cartilage (~60-150 HU) cannot be told from muscle by a
 threshold alone, so it is grown from the anatomy: voxels in a cartilage window that bridge a
 rib's anterior end and the sternum; cartilages are numbered from the sternal angle.
+
+This module declares the methods; their code loads from ``method.py`` when one runs.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 from pydantic import Field, model_validator
 
-from ribpath import DataError, Method, Params, hookimpl
-
-from .extract import extract
-from .labelmap import extract_labelmap
+from ribpath import Method, Params, hookimpl
 
 
 class SurfaceParams(Params):
@@ -108,25 +106,6 @@ class LabelmapParams(SurfaceParams):
     )
 
 
-def run_labelmap(inputs: Mapping[str, Any], p: LabelmapParams) -> dict[str, Any]:
-    """P_ct from the CT's label map (node ``ct_segmentation``, e.g. TotalSegmentator's)."""
-    seg = inputs.get("segmentation")
-    if seg is None:
-        raise DataError(
-            "ct.labelmap needs the CT's label map: give it with --template-labels FILE "
-            "(TotalSegmentator's NIfTI or mask folder, or a Slicer .seg.nrrd)"
-        )
-    return extract_labelmap(
-        inputs["ct"], seg, p, inputs.get("gt_labels"), inputs.get("gt_cartilage_surface")
-    )
-
-
-def run(inputs: Mapping[str, Any], p: CtParams) -> dict[str, Any]:
-    """Extract P_ct, the bone mesh and labels from ``inputs['ct']``; score against ground
-    truth labels when the scene has them."""
-    return extract(inputs["ct"], p, inputs.get("gt_labels"), inputs.get("gt_cartilage_surface"))
-
-
 @hookimpl
 def ribpath_methods() -> list[Method]:
     return [
@@ -134,7 +113,7 @@ def ribpath_methods() -> list[Method]:
             id="ct.threshold",
             stage="ct_extraction",
             params=CtParams,
-            run=run,
+            run="ribpath_ct.method:run",
             summary="bone by hysteresis; cartilage found by anatomy (thin, in the chest wall, "
             "leaving a rib); numbered from the sternal angle or the ribs in view; P_ct",
         ),
@@ -142,7 +121,7 @@ def ribpath_methods() -> list[Method]:
             id="ct.labelmap",
             stage="ct_extraction",
             params=LabelmapParams,
-            run=run_labelmap,
+            run="ribpath_ct.method:run_labelmap",
             summary="cartilage from a label map (TotalSegmentator, Slicer), split by the rib "
             "each part joins, named by rib; P_ct",
         ),
@@ -154,7 +133,7 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
     """CT extraction: the bone mesh with the labelled P_ct, and P_ct over CT slices."""
     if "cartilage_points" not in scene or "ct" not in scene:
         return []
-    from ribpath.render.report import ReportSection
+    from ribpath import ReportSection
 
     from .figures import overlay_slices
 

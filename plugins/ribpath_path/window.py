@@ -17,9 +17,12 @@ bone at all.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 # a point cloud sampled ~1 mm apart still blocks the line between two of its points
 POINT_TOLERANCE_MM = 0.75

@@ -21,6 +21,8 @@ import numpy as np
 from scipy import fft as sfft
 from scipy.ndimage import binary_opening, gaussian_filter
 
+from ribpath.vocabulary import FRAME_CLASSES, MASK_VALUES
+
 from .acoustics import PSF, psf
 from .anatomy import FAT, HEART, LIVER, LUNG, MUSCLE, SKIN, SOFT, SPINE, STERNUM, Anatomy
 from .scan import Probe
@@ -52,8 +54,7 @@ OVERSAMPLE = 2  # simulation rows per image row: the pulse is shorter than a pix
 TISSUE_SD_DB = 3.0  # echogenicity varies between subjects by about this much per tissue
 TGC_DB_CM_MHZ = 1.0  # the console's nominal compensation (two-way, muscle) ...
 TGC_MAX_DB = 40.0  # ... up to the receiver's gain range
-CLASSES = ("background", "cartilage", "rib", "sternum", "transition")
-MASK_VALUES = {"cartilage": 1, "rib": 2, "sternum": 3}
+CLASSES = FRAME_CLASSES
 BAND_MM = 1.0  # bone mask: this thick a band along the top edge
 PLEURA_GAP_MM = 5.0  # cartilage mask reaches the pleura when it lies this close below
 MIN_CARTILAGE_MM2 = 8.0  # a frame shows cartilage when its mask is at least this large

@@ -6,23 +6,16 @@ its cartilage branches and each piece is paired with the aligned template branch
 from its sternal end) that correspond by index; a thin-plate spline through the keypoint pairs
 (SciPy ``RBFInterpolator``, smoothed) is the non-rigid map. Template branches with no patient
 piece have no keypoints and follow the spline's extrapolation: they are reported.
+
+This module declares the methods; their code loads from ``method.py`` when one runs.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
-
-import numpy as np
 from pydantic import Field
-from scipy.interpolate import RBFInterpolator
 
-from ribpath import DataError, Method, hookimpl
-from ribpath.branches import PairingParams, observed_branches
-from ribpath.geometry import check_cloud, field_bounds
-from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
-
-from .keypoints import axis_of, skeleton
+from ribpath import Method, hookimpl
+from ribpath.branches import PairingParams
 
 
 class KeypointParams(PairingParams):
@@ -33,84 +26,6 @@ class KeypointParams(PairingParams):
     grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
 
 
-def _sides(poly: Any) -> tuple[np.ndarray, dict[str, str]]:
-    labels = np.asarray(poly.point_data["label"])
-    return labels, label_names(poly)
-
-
-def run_keypoint_graph(inputs: Mapping[str, Any], p: KeypointParams) -> dict[str, Any]:
-    """Pair skeleton keypoints branch by branch and warp the template through them."""
-    moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
-    moving = np.asarray(moving_poly.points, float)
-    fixed = np.asarray(fixed_poly.points, float)
-    check_cloud(moving, "moving", 20)
-    check_cloud(fixed, "fixed", 20)
-    for name, poly in (("moving", moving_poly), ("fixed", fixed_poly)):
-        if "label" not in poly.point_data or "label_names" not in poly.field_data:
-            raise DataError(f"{name}: the keypoint graph needs a labelled cloud")
-    initial = inputs.get("initial") or LinearTransform.identity()
-    aligned = initial.apply(moving)
-    m_labels, m_names = _sides(moving_poly)
-    f_labels, f_names = _sides(fixed_poly)
-    midline = aligned.mean(axis=0)
-    template = {
-        n: aligned[m_labels == v]
-        for v, n in m_names.items()
-        if n[1:].isdigit() and (m_labels == v).sum() >= 10
-    }
-    paired = observed_branches(template, fixed, f_labels, f_names, p)
-    src, dst, used, missed = [], [], {}, []
-    for name, pts in template.items():
-        if name not in paired:
-            missed.append(name)
-            continue
-        axis = axis_of(pts, midline)
-        a = skeleton(pts, axis, p.spacing_mm)
-        b = skeleton(fixed[paired[name]], axis, p.spacing_mm)
-        k = min(len(a), len(b))
-        both = ~np.isnan(a[:k]).any(axis=1) & ~np.isnan(b[:k]).any(axis=1)
-        if not both.any():
-            missed.append(name)
-            continue
-        src.append(a[:k][both])
-        dst.append(b[:k][both])
-        used[name] = int(both.sum())
-    if sum(used.values()) < 4:
-        raise DataError(
-            f"fixed: only {sum(used.values())} keypoint pairs (branches matched: "
-            f"{', '.join(used) or 'none'}); the alignment may have failed"
-        )
-    src_k, dst_k = np.concatenate(src), np.concatenate(dst)
-    spline = RBFInterpolator(
-        src_k, dst_k - src_k, kernel="thin_plate_spline", smoothing=p.smoothing, degree=1
-    )
-
-    def warp(q: np.ndarray) -> np.ndarray:
-        a = initial.apply(np.asarray(q, float))
-        return a + spline(a)
-
-    moved = warp(moving)
-    transform = DisplacementFieldTransform.from_function(
-        warp,
-        *field_bounds(moving),
-        p.grid_mm,
-        native={"source_keypoints": src_k, "target_keypoints": dst_k},
-    )
-    out_poly = moving_poly.copy()
-    out_poly.points = moved
-    fit = np.linalg.norm(src_k + spline(src_k) - dst_k, axis=1)
-    return {
-        "transform": transform,
-        "moved": out_poly,
-        "diagnostics": {
-            "keypoints": len(src_k),
-            "branches": used,
-            "unsupported_branches": sorted(missed),
-            "keypoint_residual_mm": float(fit.mean()),
-        },
-    }
-
-
 @hookimpl
 def ribpath_methods() -> list[Method]:
     return [
@@ -118,7 +33,7 @@ def ribpath_methods() -> list[Method]:
             id="registration.keypoint-graph",
             stage="registration",
             params=KeypointParams,
-            run=run_keypoint_graph,
+            run="ribpath_reg_keypoint_graph.method:run_keypoint_graph",
             summary="skeleton keypoints per cartilage branch, thin-plate spline between them",
         )
     ]

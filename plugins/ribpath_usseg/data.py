@@ -15,11 +15,11 @@ import torch.nn.functional as F
 
 from ribpath import DataError
 from ribpath.scene import Scene
+from ribpath.vocabulary import FRAME_CLASSES, MASK_VALUES, UNKNOWN_BONE_MASK
 
-CLASSES = ("background", "cartilage", "rib", "sternum", "transition")
+CLASSES = FRAME_CLASSES
 CARTILAGE = CLASSES.index("cartilage")
-MASK_VALUES = {"cartilage": 1, "rib": 2, "sternum": 3}
-BONE_VALUE = 4  # bone in a frame classed background or transition: its type is not known
+BONE_VALUE = UNKNOWN_BONE_MASK
 
 
 @dataclass

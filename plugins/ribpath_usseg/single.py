@@ -22,8 +22,7 @@ from typing import Any
 import numpy as np
 
 from ribpath import DataError
-
-from .data import CLASSES
+from ribpath.vocabulary import FRAME_CLASSES as CLASSES
 
 PICTURES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 

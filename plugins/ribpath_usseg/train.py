@@ -11,10 +11,11 @@ and picks each part's best epoch.
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -24,13 +25,25 @@ import torch.nn.functional as F
 from torch import nn
 
 from ribpath import DataError
+from ribpath_usseg import FINE_TUNE_LR
 
 from .augment import Augmenter, flip
-from .data import CARTILAGE, Frames, split, to_input, to_labels, to_target
+from .data import (
+    CARTILAGE,
+    CLASSES,
+    Frames,
+    is_frames_folder,
+    load_folder,
+    load_frames_folder,
+    split,
+    to_input,
+    to_labels,
+    to_target,
+)
 from .losses import boundary_loss, dice_loss, signed_distance, vae_loss
 from .nets import CONFIGS, Classifier, FineNet, MaskVAE, NetConfig, coarse_net, unet
 from .shape import build_bank
-from .weights import load_config, load_part, record_config, save_part
+from .weights import SHIPPED, grid_spacing, load_config, load_part, record_config, save_part
 
 Log = Callable[[dict[str, Any]], None]
 
@@ -354,3 +367,56 @@ def train_all(
     record_path.write_text(json.dumps(summary, indent=1, default=float) + "\n")
     logfile.close()
     return summary
+
+
+# frames of each class a fine-tuning set should hold (the classifier and the fine networks
+# learn a scanner's look from a few dozen each; the cartilage network needs the most)
+RECOMMENDED = {"background": 30, "cartilage": 100, "rib": 30, "sternum": 30, "transition": 20}
+
+
+def command(args: argparse.Namespace, registry: Any) -> int:
+    """``ribpath train usseg``: train, or fine-tune on annotated frames, every part."""
+    from rich.console import Console
+
+    from .evaluate import evaluate
+
+    console = Console(stderr=True)
+    out = Path(args.output)
+    frames_layout = is_frames_folder(args.data)
+    start = Path(args.start) if args.start else (SHIPPED if frames_layout else None)
+    if frames_layout:
+        grid = grid_spacing(start)
+        if grid is None:
+            raise DataError(f"{start}: these weights do not record their grid spacing")
+        cfg = CONFIGS[args.config]
+        frames = load_frames_folder(args.data, grid, (cfg.height, cfg.width))
+        counts = np.bincount(frames.classes, minlength=len(CLASSES))
+        for name, have in zip(CLASSES, counts, strict=True):
+            need = RECOMMENDED[name]
+            note = "" if have >= need else f"  (fewer than the {need} recommended)"
+            console.print(f"{name:>11}: {have} frames{note}")
+    else:
+        frames = load_folder(args.data)
+    test = load_folder(args.test) if args.test else None
+    schedule = Schedule.scaled(args.epochs_scale, args.bank)
+    lr = args.lr or (FINE_TUNE_LR if start else schedule.lr)
+    schedule = replace(schedule, lr=lr)
+    what = f"fine-tuning {start}" if start else f"training CUS-Net {args.config}"
+    console.print(f"{what} on {len(frames)} frames from {args.data}, learning rate {lr:g}")
+
+    def show(row: dict[str, Any]) -> None:
+        if "epoch" in row:
+            console.print(
+                f"{row['part']:>15} epoch {row['epoch']:>3}  train {row['train_loss']:.4f}  "
+                f"val {row['val_loss']:.4f}  lr {row['lr']:.2g}  {row['seconds']:.0f} s"
+            )
+
+    summary = train_all(
+        frames, out, args.config, args.seed, schedule, show, args.resume, start=start
+    )
+    console.print(f"trained in {summary['seconds']:.0f} s; weights in {out}")
+    if test is not None:
+        metrics = evaluate(out, test, args.seed)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")
+        console.print(f"metrics on {args.test}: {out / 'metrics.json'}")
+    return 0

@@ -9,7 +9,8 @@ import pyvista as pv
 
 from ribpath import DataError, ParamsError
 from ribpath.scene import Sweep
-from ribpath_compound import CompoundParams, run_compound, shift_poses
+from ribpath_compound import CompoundParams
+from ribpath_compound.method import run_compound, shift_poses
 from ribpath_compound.reconstruct import reconstruct
 
 SPACING = (0.2, 0.2)
@@ -135,7 +136,8 @@ def patient():
 
 
 def test_pus_from_true_masks_lies_on_the_true_cartilage_surface(patient) -> None:
-    from ribpath_usseg import GroundTruthParams, run_ground_truth
+    from ribpath_usseg import GroundTruthParams
+    from ribpath_usseg.method import run_ground_truth
 
     inputs = {
         "sweep": patient.get("sweep").data,

@@ -23,6 +23,21 @@ def ribpath(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.parametrize("args", [["--version"], ["--help"], ["plugins", "--json"]])
+def test_listing_commands_load_no_heavy_toolkit(args):
+    """Plugins declare their methods; their code (torch, open3d, dask, VTK) loads on use."""
+    probe = (
+        "import sys\nfrom ribpath.cli import main\ntry:\n    main(sys.argv[1:])\n"
+        "except SystemExit:\n    pass\n"
+        "heavy = ('torch', 'open3d', 'dask', 'vtk', 'SimpleITK', 'sklearn')\n"
+        "print('LOADED', [m for m in heavy if m in sys.modules], file=sys.stderr)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe, *args], capture_output=True, text=True, timeout=120
+    )
+    assert "LOADED []" in out.stderr, out.stderr[-500:]
+
+
 def test_plugins_json_lists_builtin_methods():
     out = ribpath("plugins", "--json")
     assert out.returncode == 0, out.stderr

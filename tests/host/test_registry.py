@@ -28,6 +28,18 @@ def test_opt_out_limits_which_plugins_load(monkeypatch):
     assert plugin_filter("a, b,-c") == ({"a", "b"}, {"c"})
 
 
+def test_a_run_path_is_imported_only_when_the_method_runs():
+    lazy = Method("registration.lazy", "registration", Params, "tests.plugins.not_there:run")
+    reg = Registry(entry_points=False, plugins={"lazy": plugin(lazy)})  # nothing imported yet
+    assert "registration.lazy" in reg.methods
+    cloud = pv.PolyData(np.eye(3))
+    with pytest.raises(MethodError, match="plugin 'lazy'.*ModuleNotFoundError"):
+        reg.run_method(
+            reg.methods["registration.lazy"], {"moving": cloud, "fixed": cloud}, Params(), "r"
+        )
+    assert Method("a.b", "registration", Params, "ribpath.geometry:kabsch").load() is not None
+
+
 def test_duplicate_ids_name_both_plugins():
     with pytest.raises(PluginError, match="'one' and 'two'"):
         Registry(
@@ -47,7 +59,8 @@ def test_duplicate_ids_name_both_plugins():
         (Method("", "registration", Params, print), "method id ''"),
         (Method("registration.x", "nonsense", Params, print), "unknown stage 'nonsense'"),
         (Method("registration.x", "registration", dict, print), "must subclass ribpath.Params"),
-        (Method("registration.x", "registration", Params, None), "no callable run"),
+        (Method("registration.x", "registration", Params, None), "run must be a function"),
+        (Method("registration.x", "registration", Params, "no colon"), "run must be a function"),
         ("not a method", "not a Method"),
     ],
 )

@@ -38,7 +38,7 @@ def _run(registry, method_id, inputs, **values):
 def front_face(surface):
     """What P_ct holds of the true surface: the front face, outside the sternal notches."""
     from ribpath_ct.extract import facing_part
-    from ribpath_phantom import make_anatomy
+    from ribpath_phantom.method import make_anatomy
     from ribpath_phantom.truth import visible_start
 
     anatomy = make_anatomy(SEED)

@@ -12,8 +12,8 @@ from ribpath.geometry import kabsch
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import label_names
-from ribpath_phantom import make_anatomy
 from ribpath_phantom.anatomy import RIBS, SIDES
+from ribpath_phantom.method import make_anatomy
 from ribpath_phantom.truth import cartilage_surface, tube_grid, waypoints
 
 TISSUE_HU = {  # literature ranges the medians must fall in

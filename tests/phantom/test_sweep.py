@@ -8,8 +8,8 @@ import pytest
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import Scene
-from ribpath_phantom import make_anatomy
 from ribpath_phantom.bmode import CLASSES
+from ribpath_phantom.method import make_anatomy
 from ribpath_phantom.scan import Probe, scan_lines
 
 PAPER = {"cartilage": 1042, "rib": 280, "sternum": 191, "transition": 574, "background": 107}

@@ -8,8 +8,9 @@ import pytest
 
 from ribpath import DataError
 from ribpath.scene import label_names, labelled_points
-from ribpath_reg_dense_graph import DenseGraphParams, run_dense_graph
+from ribpath_reg_dense_graph import DenseGraphParams
 from ribpath_reg_dense_graph.graph import template_graph
+from ribpath_reg_dense_graph.method import run_dense_graph
 from tests.reg.conftest import phantom_pair, waypoint_error
 
 

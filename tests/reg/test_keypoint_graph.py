@@ -8,7 +8,8 @@ import pytest
 
 from ribpath import DataError
 from ribpath.scene import label_names, labelled_points
-from ribpath_reg_keypoint_graph import KeypointParams, run_keypoint_graph
+from ribpath_reg_keypoint_graph import KeypointParams
+from ribpath_reg_keypoint_graph.method import run_keypoint_graph
 from tests.reg.conftest import phantom_pair, waypoint_error
 
 

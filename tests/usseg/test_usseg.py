@@ -11,15 +11,11 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from ribpath import DataError
-from ribpath_usseg import (
-    CusNetParams,
-    GroundTruthParams,
-    run_cusnet,
-    run_ground_truth,
-)
+from ribpath_usseg import CusNetParams, GroundTruthParams
 from ribpath_usseg.cusnet import CusNet
 from ribpath_usseg.data import CARTILAGE, Frames, class_indices, to_target
 from ribpath_usseg.evaluate import decay, dice_iou
+from ribpath_usseg.method import run_cusnet, run_ground_truth
 from ribpath_usseg.nets import CONFIGS, Classifier, FineNet, MaskVAE, coarse_net
 from ribpath_usseg.shape import fuse, plausible
 from ribpath_usseg.train import Schedule, train_all

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ribpath.render.report import ReportSection
+from ribpath.hookspecs import ReportSection
 from ribpath.render.views import fig_png
 
 

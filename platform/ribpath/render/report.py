@@ -7,25 +7,14 @@ import html
 import json
 import os
 import uuid
-from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
 from ribpath.errors import SceneError
+from ribpath.hookspecs import ReportSection
 from ribpath.registry import Registry
 from ribpath.render import views
 from ribpath.scene import Scene
-
-
-@dataclass
-class ReportSection:
-    """A section a plugin adds to the report; every string is escaped by the host."""
-
-    title: str
-    text: str = ""
-    table: list[dict[str, Any]] | None = None
-    figures: list[bytes] = field(default_factory=list)
-
 
 CSS = """
 body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}

@@ -1,0 +1,112 @@
+"""The code behind ribpath_path's methods (imported when one runs)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from ribpath import DataError
+from ribpath.scene import label_names
+
+from .evaluate import score_path, score_surface
+from .params import EvaluationParams, PlanParams, TransferParams
+from .plan import plan
+from .transfer import transfer
+from .window import Probe
+
+
+def _labels(poly: Any) -> tuple[np.ndarray | None, dict[int, str]]:
+    if "label" in poly.point_data and "label_names" in poly.field_data:
+        return np.asarray(poly.point_data["label"]), label_names(poly)
+    return None, {}
+
+
+def run_plan(inputs: Mapping[str, Any], p: PlanParams) -> dict[str, Any]:
+    """Plan the waypoints on P_ct; score them against the template's truth when present."""
+    cloud = inputs["cartilage_points"]
+    labels, names = _labels(cloud)
+    if labels is None:
+        raise DataError("cartilage_points carries no 'label' array: planning needs L2..R5")
+    try:
+        path = plan(
+            np.asarray(cloud.points),
+            labels,
+            names,
+            p.spaces,
+            np.array(p.posterior),
+            p.seed,
+            p.waypoints,
+        )
+    except ValueError as exc:
+        raise DataError(str(exc)) from None
+    out: dict[str, Any] = {"waypoints": path}
+    truth = inputs.get("gt_waypoints")
+    if truth is not None:
+        scored = score_path(path, truth, None, Probe())["path_error_mm"]
+        out["metrics"] = {
+            "planning_error_mean_mm": scored["mean"],
+            "planning_error_max_mm": scored["max"],
+        }
+    return out
+
+
+def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]:
+    """Carry the template waypoints to the patient and check each one."""
+    cloud = inputs["moving"]
+    template = np.asarray(cloud.points, float)
+    moved = np.asarray(inputs["transform"].apply(template), float)
+    if moved.shape != template.shape or not np.all(np.isfinite(moved)):
+        raise DataError("the transform gave no finite position for every template point")
+    labels, names = _labels(cloud)
+    fixed = inputs.get("fixed")
+    patient = cartilage = None
+    if fixed is not None:
+        patient = np.asarray(fixed.points, float)
+        fixed_labels, fixed_names = _labels(fixed)
+        sternum = [v for v, n in fixed_names.items() if n == "sternum"]
+        cartilage = patient if fixed_labels is None else patient[~np.isin(fixed_labels, sternum)]
+    path = transfer(inputs["waypoints"], template, moved, labels, names, patient, cartilage, p)
+    flags: dict[str, int] = {}
+    for w in path.waypoints:
+        for f in w.attrs["flags"]:
+            flags[f] = flags.get(f, 0) + 1
+    unsafe = [w.id for w in path.waypoints if w.safe is False]
+    fits = [w.attrs["fit_rms_mm"] for w in path.waypoints if w.attrs["fit_rms_mm"] is not None]
+    return {
+        "waypoints": path,
+        "metrics": {
+            "unsafe": len(unsafe),
+            "checked": sum(w.safe is not None for w in path.waypoints),
+            "fit_rms_mean_mm": float(np.mean(fits)) if fits else float("nan"),
+        },
+        "diagnostics": {"flags": flags, "unsafe_ids": unsafe},
+    }
+
+
+def run_evaluation(inputs: Mapping[str, Any], p: EvaluationParams) -> dict[str, Any]:
+    """Score the patient waypoints (and the registered cloud) against the ground truth."""
+    truth = inputs.get("gt_waypoints")
+    if truth is None:
+        return {"table": {"note": "no ground truth in the scene"}}
+    surface = inputs.get("gt_surface")
+    surf = np.asarray(surface.points, float) if surface is not None else None
+    try:
+        table = score_path(inputs["waypoints"], truth, surf, p.probe())
+    except ValueError as exc:
+        raise DataError(str(exc)) from None
+    moved = inputs.get("moved")
+    dense = None
+    if inputs.get("transform") is not None and inputs.get("template_gt_surface") is not None:
+        dense = inputs["transform"].apply(np.asarray(inputs["template_gt_surface"].points, float))
+    table.update(
+        score_surface(np.asarray(moved.points, float) if moved is not None else None, surf, dense)
+    )
+    err = table["path_error_mm"]
+    metrics = {"path_error_mean_mm": err["mean"], "path_error_max_mm": err["max"]}
+    if "in_window_rate" in table:
+        metrics["in_window_rate"] = table["in_window_rate"]
+    if "surface_error_mm" in table:
+        metrics["surface_error_mean_mm"] = table["surface_error_mm"]["mean"]
+    return {"table": table, "metrics": metrics}
