@@ -1,10 +1,14 @@
 """ribpath: map an intercostal ultrasound scanning path from a CT template onto a patient.
 
-The public API for plugin authors lives here: ``Method``, ``Params``, ``hookimpl``, the scene
-types and the shared geometry helpers.
+The public API for plugin authors lives here: ``Method``, ``Params``, ``hookimpl``, ``STAGES``
+(every stage's ports), ``Commands`` and ``ReportSection`` (what the CLI and report hooks get and
+give), the errors, and the transform types a registration returns (``LinearTransform``,
+``DisplacementFieldTransform``). The transform types load the scene's toolkits, so they are
+imported only when first asked for.
 """
 
 from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 try:
     __version__ = version("ribpath")
@@ -15,10 +19,24 @@ from ribpath.errors import DataError, MethodError, ParamsError, RibpathError, Sc
 from ribpath.hookspecs import Commands, ReportSection, hookimpl
 from ribpath.stages import STAGES, Method, Params, Port, Stage
 
+_SCENE_TYPES = ("LinearTransform", "DisplacementFieldTransform", "Transform")
+
+
+def __getattr__(name: str) -> Any:
+    """The transform types, imported from ``ribpath.scene`` on first use."""
+    if name in _SCENE_TYPES:
+        from ribpath import scene
+
+        return getattr(scene, name)
+    raise AttributeError(f"module 'ribpath' has no attribute {name!r}")
+
+
 __all__ = [
     "STAGES",
     "Commands",
     "DataError",
+    "DisplacementFieldTransform",
+    "LinearTransform",
     "Method",
     "MethodError",
     "Params",
@@ -28,6 +46,7 @@ __all__ = [
     "RibpathError",
     "SceneError",
     "Stage",
+    "Transform",
     "__version__",
     "hookimpl",
 ]
