@@ -17,7 +17,7 @@ import argparse
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
-from ribpath.benchmark import Cohort, prepare_patient, prepare_template, transfer_with
+from ribpath_cohort.benchmark import Cohort, prepare_patient, prepare_template, transfer_with
 from ribpath.scene import DisplacementFieldTransform, Scene
 
 

@@ -180,86 +180,6 @@ def cmd_validate(args: argparse.Namespace, registry: Registry) -> int:
     return 0
 
 
-def cmd_demo(args: argparse.Namespace, registry: Registry) -> int:
-    from ribpath.demo import run_demo
-
-    with claim(args.output):
-        return run_demo(registry, FsPath(args.output), console, args.frames, args.force)
-
-
-def cmd_benchmark(args: argparse.Namespace, registry: Registry) -> int:
-    from ribpath.benchmark import (
-        ALIGNMENT_ONLY,
-        Cohort,
-        check_cohort,
-        run_dask,
-        run_local,
-        save_prepared,
-        summarise,
-        tasks,
-        write_outputs,
-    )
-    from ribpath.pipeline import parse_sets
-
-    methods = (
-        args.methods.split(",")
-        if args.methods
-        else [ALIGNMENT_ONLY]
-        + [m.id for m in registry.methods.values() if m.stage == "registration"]
-    )
-    if not methods:
-        raise RibpathError("benchmark: no registration method is installed")
-    patient_values = parse_sets(args.patient_set)
-    if args.frames is not None:
-        patient_values["frames"] = args.frames
-    cohort = Cohort.of(
-        args.seed,
-        args.templates,
-        args.patients,
-        methods=tuple(methods),
-        segmentations=tuple((args.segmentation or "usseg.cusnet").split(",")),
-        template_values=parse_sets(args.template_set),
-        patient_values=patient_values,
-        only=frozenset(registry.only),
-        exclude=frozenset(registry.exclude),
-        pipeline=args.pipeline,
-    )
-    check_cohort(registry, cohort)
-    from rich.progress import Progress
-
-    with Progress(console=console, transient=True) as progress:
-        bar = progress.add_task(f"benchmark ({args.executor})", total=tasks(cohort))
-
-        def tick() -> None:
-            progress.advance(bar)
-
-        if args.executor == "dask":
-            raw = run_dask(cohort, args.scheduler, args.workers, args.threads, tick)
-        else:
-            raw = run_local(cohort, args.threads, tick)
-    summary = summarise(cohort, raw)
-    out = FsPath(args.output)
-    with claim(out):
-        paths = write_outputs(summary, out, args.force)
-        save_prepared(raw, out, args.force)
-    _write_json(args.json, summary)
-    for k in summary["ranking"]:
-        m = summary["methods"][k]
-        window = "" if m["in_window_rate"] is None else f", in window {m['in_window_rate']:.1%}"
-        console.print(
-            f"{k}: {m['mean_mm']:.2f} ± {m['sd_mm']:.2f} mm (max {m['max_mm']:.2f}){window}, "
-            f"{m['seconds_mean']:.2f} s"
-        )
-    for k, m in summary["methods"].items():
-        if m["failed"]:
-            console.print(
-                f"{k}: failed on {len(m['failed'])} pairs, e.g. {m['failed'][0]['error']}",
-                markup=False,
-            )
-    console.print(f"report: {paths['report']}")
-    return 0
-
-
 def build_parser(registry: Registry) -> argparse.ArgumentParser:
     parser = _Parser(
         prog="ribpath",
@@ -340,35 +260,6 @@ def build_parser(registry: Registry) -> argparse.ArgumentParser:
         "validate", "check a scene folder (manifest, paths, hashes, contents)", cmd_validate
     )
     p.add_argument("scene")
-
-    p = commands.add("demo", "run the whole chain on embedded default data", cmd_demo)
-    p.add_argument("-o", "--output", default="demo-out")
-    p.add_argument("--force", action="store_true", help="replace the scenes of an earlier demo")
-    p.add_argument("--frames", type=int, help="sweep frames (default the phantom's 2400)")
-
-    p = commands.add("benchmark", "score registration methods over a phantom cohort", cmd_benchmark)
-    p.add_argument("--templates", type=int, default=5, help="templates (CTs) in the cohort")
-    p.add_argument("--patients", type=int, default=2, help="patients (sweeps) in the cohort")
-    p.add_argument("--seed", type=int, default=0, help="cohort seed S (seeds 100S+k, 100S+50+k)")
-    p.add_argument(
-        "--methods",
-        help="registration method ids, comma-separated, and 'alignment-only' for the coarse "
-        "alignment alone (default: all of them)",
-    )
-    p.add_argument(
-        "--segmentation", help="us_segmentation ids, comma-separated (default usseg.cusnet)"
-    )
-    p.add_argument("--frames", type=int, help="sweep frames per patient (default the phantom's)")
-    p.add_argument("--template-set", action="append", default=[], metavar="PARAM=VALUE")
-    p.add_argument("--patient-set", action="append", default=[], metavar="PARAM=VALUE")
-    p.add_argument("--pipeline", help="pipeline TOML whose methods the stages use")
-    p.add_argument("-o", "--output", default="benchmark-out", help="output folder")
-    p.add_argument("--force", action="store_true", help="replace an earlier benchmark's files")
-    p.add_argument("--json", metavar="FILE", help="write the summary JSON here too")
-    p.add_argument("--executor", choices=["local", "dask"], default="local")
-    p.add_argument("--scheduler", help="dask scheduler address (default: a LocalCluster)")
-    p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes")
-    p.add_argument("--threads", type=int, default=1, help="numeric threads per task")
 
     for impl in registry.pm.hook.ribpath_cli.get_hookimpls():
         try:

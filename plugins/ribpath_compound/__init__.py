@@ -65,7 +65,7 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
 
     from .figures import volume_slices
 
-    step = next((s for s in scene.meta.get("steps", []) if s.get("stage") == "compounding"), {})
+    step = next(iter(scene.steps(stage="compounding")), {})
     rows = [
         {"measure": k, "value": v}
         for k, v in {**(step.get("metrics") or {}), **(step.get("diagnostics") or {})}.items()

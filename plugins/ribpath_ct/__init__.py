@@ -137,7 +137,7 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
 
     from .figures import overlay_slices
 
-    step = next((s for s in scene.meta.get("steps", []) if s.get("stage") == "ct_extraction"), {})
+    step = next(iter(scene.steps(stage="ct_extraction")), {})
     metrics = step.get("metrics") or {}
     diag = step.get("diagnostics") or {}
     rows = [{"measure": k, "value": v} for k, v in {**metrics, **diag}.items()]

@@ -208,9 +208,7 @@ def run_dense_graph(inputs: Mapping[str, Any], p: DenseGraphParams) -> dict[str,
 
 def report_sections(scene: Any) -> list[Any]:
     """Dense graph: both graphs over their clouds, and which nodes had no support."""
-    steps = [
-        s for s in scene.meta.get("steps", []) if s.get("method") == "registration.dense-graph"
-    ]
+    steps = scene.steps(method="registration.dense-graph")
     needed = ("cartilage_points", "us_points")
     if not steps or not all(n in scene for n in needed):
         return []

@@ -114,7 +114,7 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
 
     from .figures import overlay_frames
 
-    step = next((s for s in scene.meta.get("steps", []) if s.get("stage") == "us_segmentation"), {})
+    step = next(iter(scene.steps(stage="us_segmentation")), {})
     table = scene.get("us_classes").data if "us_classes" in scene else {}
     rows = [{"class": k, "frames": v} for k, v in table.get("counts", {}).items()]
     metrics = step.get("metrics") or {}

@@ -38,3 +38,14 @@ def test_every_plugin_is_in_the_import_contracts_and_they_hold():
         [str(lint)], cwd=ROOT, capture_output=True, text=True, encoding="utf-8", timeout=300
     )
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_no_host_module_names_a_method_id():
+    """The host knows stages and ports, never which plugin implements them."""
+    from ribpath.registry import Registry
+
+    ids = set(Registry().methods)
+    for module in (ROOT / "platform" / "ribpath").rglob("*.py"):
+        text = module.read_text(encoding="utf-8")
+        named = {i for i in ids if f'"{i}"' in text or f"'{i}'" in text}
+        assert not named, f"{module.relative_to(ROOT)} names {sorted(named)}"

@@ -120,3 +120,19 @@ def test_save_refuses_to_overwrite_a_non_scene_folder(scene, tmp_path):
     with pytest.raises(Exception, match="not a scene folder"):
         scene.save(tmp_path / "mine")
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
+
+
+def test_step_records_are_read_by_stage_and_method():
+    scene = Scene(
+        meta={
+            "steps": [
+                {"step": "ct", "stage": "ct_extraction", "method": "ct.threshold"},
+                {"step": "reg", "stage": "registration", "method": "registration.icp"},
+                {"step": "reg2", "stage": "registration", "method": "registration.cpd"},
+            ]
+        }
+    )
+    assert [s["step"] for s in scene.steps(stage="registration")] == ["reg", "reg2"]
+    assert [s["step"] for s in scene.steps(method="registration.cpd")] == ["reg2"]
+    scene.steps()[0]["step"] = "changed"  # a copy: the scene's record stays
+    assert scene.meta["steps"][0]["step"] == "ct"

@@ -159,6 +159,17 @@ class Scene:
     def ids(self) -> list[str]:
         return list(self._nodes)
 
+    def steps(self, stage: str | None = None, method: str | None = None) -> list[dict[str, Any]]:
+        """The records of the steps that made this scene (``meta.steps``: step, stage, method,
+        plugin, seconds, metrics, diagnostics), oldest first; only those of ``stage`` and/or
+        ``method`` when given. What report hooks read instead of parsing the meta."""
+        return [
+            dict(s)
+            for s in self.meta.get("steps", [])
+            if (stage is None or s.get("stage") == stage)
+            and (method is None or s.get("method") == method)
+        ]
+
     @property
     def frames(self) -> list[str]:
         return sorted({n.frame for n in self._nodes.values()} - {"none"})

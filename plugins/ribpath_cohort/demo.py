@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path as FsPath
 
 from rich.console import Console
 
 from ribpath.inputs import import_scene
+from ribpath.outputs import claim
 from ribpath.pipeline import (
     PipelineConfig,
     Runner,
@@ -101,3 +103,10 @@ def run_demo(
     line = f"mean path error {err['mean']:.2f} mm" if err else "no path error (chain incomplete)"
     console.print(f"demo: {line}; report: {report}")
     return 0
+
+
+def command(args: argparse.Namespace, registry: Registry) -> int:
+    """``ribpath demo``."""
+    console = Console(stderr=True)
+    with claim(args.output):
+        return run_demo(registry, FsPath(args.output), console, args.frames, args.force)

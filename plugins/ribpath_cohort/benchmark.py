@@ -12,8 +12,10 @@ ADDRESS``); every random choice is seeded, so both give the same numbers (only t
 
 from __future__ import annotations
 
+import argparse
 import csv
 import io
+import json
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
@@ -23,6 +25,7 @@ import numpy as np
 
 from ribpath.errors import PipelineError, RibpathError
 from ribpath.inputs import import_scene
+from ribpath.outputs import claim
 from ribpath.pipeline import (
     PipelineConfig,
     Runner,
@@ -413,8 +416,9 @@ def write_outputs(summary: dict[str, Any], out: FsPath, replace: bool = False) -
     """benchmark.json, pairs.csv, boxplot.png (Fig. 7) and report.html under ``out``."""
     import json
 
-    from ribpath.render.benchmark import box_plot, sections
     from ribpath.render.report import write_atomic, write_sections
+
+    from .report import box_plot, sections
 
     out.mkdir(parents=True, exist_ok=True)
     paths = {
@@ -427,3 +431,79 @@ def write_outputs(summary: dict[str, Any], out: FsPath, replace: bool = False) -
     tmp.replace(paths["box_plot"])
     paths["report"] = write_sections(sections(summary), out / "report.html", "ribpath benchmark")
     return paths
+
+
+def command(args: argparse.Namespace, registry: Registry) -> int:
+    """``ribpath benchmark``."""
+    from rich.console import Console
+
+    from ribpath.pipeline import parse_sets
+
+    console = Console(stderr=True)
+
+    methods = (
+        args.methods.split(",")
+        if args.methods
+        else [ALIGNMENT_ONLY]
+        + [m.id for m in registry.methods.values() if m.stage == "registration"]
+    )
+    if not methods:
+        raise RibpathError("benchmark: no registration method is installed")
+    patient_values = parse_sets(args.patient_set)
+    if args.frames is not None:
+        patient_values["frames"] = args.frames
+    cohort = Cohort.of(
+        args.seed,
+        args.templates,
+        args.patients,
+        methods=tuple(methods),
+        segmentations=tuple((args.segmentation or "usseg.cusnet").split(",")),
+        template_values=parse_sets(args.template_set),
+        patient_values=patient_values,
+        only=frozenset(registry.only),
+        exclude=frozenset(registry.exclude),
+        pipeline=args.pipeline,
+    )
+    check_cohort(registry, cohort)
+    from rich.progress import Progress
+
+    with Progress(console=console, transient=True) as progress:
+        bar = progress.add_task(f"benchmark ({args.executor})", total=tasks(cohort))
+
+        def tick() -> None:
+            progress.advance(bar)
+
+        if args.executor == "dask":
+            raw = run_dask(cohort, args.scheduler, args.workers, args.threads, tick)
+        else:
+            raw = run_local(cohort, args.threads, tick)
+    summary = summarise(cohort, raw)
+    out = FsPath(args.output)
+    with claim(out):
+        paths = write_outputs(summary, out, args.force)
+        save_prepared(raw, out, args.force)
+    if args.json:
+        write_json(FsPath(args.json), summary)
+    for k in summary["ranking"]:
+        m = summary["methods"][k]
+        window = "" if m["in_window_rate"] is None else f", in window {m['in_window_rate']:.1%}"
+        console.print(
+            f"{k}: {m['mean_mm']:.2f} ± {m['sd_mm']:.2f} mm (max {m['max_mm']:.2f}){window}, "
+            f"{m['seconds_mean']:.2f} s"
+        )
+    for k, m in summary["methods"].items():
+        if m["failed"]:
+            console.print(
+                f"{k}: failed on {len(m['failed'])} pairs, e.g. {m['failed'][0]['error']}",
+                markup=False,
+            )
+    console.print(f"report: {paths['report']}")
+    return 0
+
+
+def write_json(path: FsPath, data: dict[str, Any]) -> None:
+    """The summary JSON, written whole or not at all."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
+    tmp.replace(path)
