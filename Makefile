@@ -16,12 +16,16 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check . && $(BIN)/lint-imports
 
-# open3d needs libusb-1.0 at import time; install it when missing (needs root and apt).
+# open3d needs libusb-1.0 at import time, and the report's browser test Debian's chromium;
+# install them when missing (needs root and apt).
 system:
-	@if ! ldconfig -p | grep -q libusb-1.0.so.0; then \
+	@missing=""; \
+	ldconfig -p | grep -q libusb-1.0.so.0 || missing="$$missing libusb-1.0-0"; \
+	command -v chromium >/dev/null || missing="$$missing chromium"; \
+	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-	    apt-get install -y -q libusb-1.0-0 || (apt-get update -q && apt-get install -y -q libusb-1.0-0); \
-	  else echo "open3d needs libusb-1.0-0: run 'sudo apt-get install libusb-1.0-0'"; exit 1; fi; \
+	    apt-get install -y -q $$missing || (apt-get update -q && apt-get install -y -q $$missing); \
+	  else echo "ribpath needs:$$missing: run 'sudo apt-get install$$missing'"; exit 1; fi; \
 	fi
 
 $(STAMP): pyproject.toml | system

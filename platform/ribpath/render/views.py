@@ -56,6 +56,17 @@ def fig_png(fig: plt.Figure) -> bytes:
 
 def render_3d(nodes: list[Node], title: str = "", size: tuple[int, int] = (720, 540)) -> bytes:
     """One anterior view (patient's front, head up) of the points, meshes and paths given."""
+    plotter = scene_plotter(nodes, title, size)
+    rgb = plotter.screenshot(return_img=True)
+    plotter.close()
+    return png_bytes(rgb)
+
+
+def scene_plotter(
+    nodes: list[Node], title: str = "", size: tuple[int, int] = (720, 540)
+) -> pv.Plotter:
+    """The off-screen plotter behind ``render_3d``, ready for a screenshot (tests compare it
+    with a cached image)."""
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
     plotter.set_background("white")
     colour = 0
@@ -93,9 +104,7 @@ def render_3d(nodes: list[Node], title: str = "", size: tuple[int, int] = (720, 
         plotter.add_legend(bcolor="white", face="circle", size=(0.28, 0.28))
     plotter.view_vector((0, -1, 0), viewup=(0, 0, 1))  # LPS: look from anterior (-y)
     plotter.reset_camera()
-    rgb = plotter.screenshot(return_img=True)
-    plotter.close()
-    return png_bytes(rgb)
+    return plotter
 
 
 def _add_path(plotter: pv.Plotter, name: str, path: Path) -> None:
