@@ -29,6 +29,7 @@ from ribpath_usseg import FINE_TUNE_LR
 
 from .augment import Augmenter, flip
 from .data import (
+    BONE_VALUE,
     CARTILAGE,
     CLASSES,
     Frames,
@@ -357,7 +358,12 @@ def train_all(
             x, y = augment(x, y)
         logits = base(x)
         fg = torch.logsumexp(logits[:, 1:], 1, keepdim=True) - logits[:, :1]
-        return F.cross_entropy(logits, y) + dice_loss(fg, (y > 0).float()[:, None])
+        # bone of unknown type (annotated transition or background frames): bone for the
+        # Dice term, no class for the cross-entropy
+        typed = y.masked_fill(y == BONE_VALUE, -100)
+        return F.cross_entropy(logits, typed, ignore_index=-100) + dice_loss(
+            fg, (y > 0).float()[:, None]
+        )
 
     summary["unet"] = train_part("unet", base, unet_loss, tr, va, sch.unet, sch.batch)
 
