@@ -11,7 +11,7 @@ import pyvista as pv
 import SimpleITK as sitk
 
 from ribpath.render.views import fig_png
-from ribpath.scene import label_names
+from ribpath.scene import point_labels
 
 COLOURS = {"left": "tab:orange", "right": "tab:cyan", "sternum": "tab:pink"}
 
@@ -28,8 +28,7 @@ def volume_slices(img: sitk.Image, cloud: pv.PolyData, band_mm: float = 1.5) -> 
         else (np.array(cart.shape) // 2)
     )
     pts = np.asarray(cloud.points)
-    lab = np.asarray(cloud.point_data["label"]) if "label" in cloud.point_data else None
-    names = label_names(cloud) if "label_names" in cloud.field_data else {}
+    lab, names = point_labels(cloud)
     fig, axes = plt.subplots(1, 3, figsize=(12, 4))
     for ax, axis in zip(axes, (0, 1, 2), strict=True):
         grey = np.take(arr[..., 0], centre[axis], axis=axis) / 255.0

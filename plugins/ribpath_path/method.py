@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from ribpath import DataError
-from ribpath.scene import label_names
+from ribpath.scene import point_labels
 
 from .evaluate import score_path, score_surface
 from .params import EvaluationParams, PlanParams, TransferParams
@@ -17,16 +17,10 @@ from .transfer import transfer
 from .window import Probe
 
 
-def _labels(poly: Any) -> tuple[np.ndarray | None, dict[int, str]]:
-    if "label" in poly.point_data and "label_names" in poly.field_data:
-        return np.asarray(poly.point_data["label"]), label_names(poly)
-    return None, {}
-
-
 def run_plan(inputs: Mapping[str, Any], p: PlanParams) -> dict[str, Any]:
     """Plan the waypoints on P_ct; score them against the template's truth when present."""
     cloud = inputs["cartilage_points"]
-    labels, names = _labels(cloud)
+    labels, names = point_labels(cloud)
     if labels is None:
         raise DataError("cartilage_points carries no 'label' array: planning needs L2..R5")
     try:
@@ -59,12 +53,12 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
     moved = np.asarray(inputs["transform"].apply(template), float)
     if moved.shape != template.shape or not np.all(np.isfinite(moved)):
         raise DataError("the transform gave no finite position for every template point")
-    labels, names = _labels(cloud)
+    labels, names = point_labels(cloud)
     fixed = inputs.get("fixed")
     patient = cartilage = None
     if fixed is not None:
         patient = np.asarray(fixed.points, float)
-        fixed_labels, fixed_names = _labels(fixed)
+        fixed_labels, fixed_names = point_labels(fixed)
         sternum = [v for v, n in fixed_names.items() if n == "sternum"]
         cartilage = patient if fixed_labels is None else patient[~np.isin(fixed_labels, sternum)]
     path = transfer(inputs["waypoints"], template, moved, labels, names, patient, cartilage, p)

@@ -8,6 +8,7 @@ from ribpath.scene.data import (
     label_names,
     labelled_points,
     labelmap_names,
+    point_labels,
 )
 from ribpath.scene.node import FRAMES, KINDS, Node, Provenance
 from ribpath.scene.scene import Scene
@@ -30,6 +31,7 @@ __all__ = [
     "label_names",
     "labelled_points",
     "labelmap_names",
+    "point_labels",
     "read_sequence_metafile",
     "same_data",
 ]

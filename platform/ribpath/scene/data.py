@@ -83,6 +83,14 @@ def label_names(poly: pv.PolyData) -> dict[int, str]:
     return {int(k): v for k, v in pairs}
 
 
+def point_labels(poly: pv.PolyData) -> tuple[np.ndarray | None, dict[int, str]]:
+    """A cloud's per-point labels and their names, or ``(None, {})`` for an unlabelled cloud:
+    the one check of the ``label`` array and ``label_names`` field every reader needs."""
+    if "label" in poly.point_data and "label_names" in poly.field_data:
+        return np.asarray(poly.point_data["label"]), label_names(poly)
+    return None, {}
+
+
 LABELS_KEY = "ribpath_labels"
 
 
