@@ -129,6 +129,12 @@ def apply_overrides(
     return config
 
 
+def _made_by(node: str) -> str:
+    """' (made by stage X)' for the first stage whose outputs include ``node``, else ''."""
+    makers = [st.name for st in STAGES.values() if any(p.node == node for p in st.outputs.values())]
+    return f" (made by stage '{makers[0]}')" if makers else ""
+
+
 @dataclass
 class StepRecord:
     step: str
@@ -208,15 +214,9 @@ class Runner:
             for port in stage.inputs.values():
                 if port.node in present or port.optional or open_ended:
                     continue
-                makers = [
-                    st.name
-                    for st in STAGES.values()
-                    if any(p.node == port.node for p in st.outputs.values())
-                ]
-                made_by = f" (made by stage '{makers[0]}')" if makers else ""
                 raise PipelineError(
-                    f"step '{s.step}' needs node '{port.node}'{made_by}, which the scene lacks "
-                    "and no earlier step makes"
+                    f"step '{s.step}' needs node '{port.node}'{_made_by(port.node)}, which the "
+                    "scene lacks and no earlier step makes"
                 )
             for port in stage.inputs.values():
                 if port.kind == "sweep" and port.node in scene:
@@ -239,14 +239,9 @@ class Runner:
                 inputs[port_name] = node.data
                 used.append(port.node)
             elif not port.optional:
-                makers = [
-                    st.name
-                    for st in STAGES.values()
-                    if any(p.node == port.node for p in st.outputs.values())
-                ]
-                made_by = f" (made by stage '{makers[0]}')" if makers else ""
                 raise PipelineError(
-                    f"step '{s.step}' needs node '{port.node}'{made_by}, which the scene lacks"
+                    f"step '{s.step}' needs node '{port.node}'{_made_by(port.node)}, which the "
+                    "scene lacks"
                 )
         self.on_step(s.step, method.id)
         outputs, seconds = self.registry.run_method(method, inputs, planned.params, s.step)
