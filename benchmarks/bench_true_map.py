@@ -17,8 +17,8 @@ import argparse
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
-from ribpath_cohort.benchmark import Cohort, prepare_patient, prepare_template, transfer_with
 from ribpath.scene import DisplacementFieldTransform, Scene
+from ribpath_cohort.benchmark import Cohort, prepare_patient, prepare_template, transfer_with
 
 
 def true_map(template: np.ndarray, patient: np.ndarray, count: int = 4000):
