@@ -17,7 +17,7 @@ from rich.console import Console
 from ribpath import __version__, toolkit_log
 from ribpath.errors import RibpathError
 from ribpath.hookspecs import Commands, Handler
-from ribpath.outputs import claim, refuse_inside
+from ribpath.outputs import claim, refuse_inside, write_json
 from ribpath.registry import ENV_PLUGINS, Registry, params_schema, plugin_filter
 
 console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -30,15 +30,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         console.print(f"error: {self.prog}: {message} (see {self.prog} --help)", markup=False)
         raise SystemExit(2)
-
-
-def _write_json(path: str | None, data: dict[str, Any]) -> None:
-    if path:
-        target = FsPath(path)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.tmp")
-        tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
-        tmp.replace(target)
 
 
 # ------------------------------------------------------------------ commands
@@ -100,7 +91,8 @@ def cmd_run(args: argparse.Namespace, registry: Registry) -> int:
             scene, registry, out / "report.html", title="ribpath run", replace=args.force
         )
     summary = run_summary(scene)
-    _write_json(args.json, summary)
+    if args.json:
+        write_json(args.json, summary)
     console.print(f"scene: {out / 'scene'}  report: {report}")
     err = summary.get("path_error_mm")
     if err:
@@ -144,7 +136,8 @@ def cmd_register(args: argparse.Namespace, registry: Registry) -> int:
         "points_fixed": fixed.n_points,
         "diagnostics": jsonable(diag),
     }
-    _write_json(args.json, summary)
+    if args.json:
+        write_json(args.json, summary)
     console.print(f"{method.id}: {seconds:.2f} s, wrote {args.output}")
     return 0
 

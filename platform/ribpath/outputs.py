@@ -10,10 +10,12 @@ save left beside a target are removed by the next save there (``clean_stale``).
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 from ribpath.errors import SceneError
 
@@ -89,3 +91,17 @@ def clean_stale(target: Path) -> None:
             pid = p.name[len(f".{target.name}.{kind}-") :].split("-")[0]
             if not pid.isdigit() or not _alive(int(pid)):
                 shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
+def write_json(path: str | os.PathLike[str], data: Any) -> Path:
+    """``data`` as JSON at ``path``, written beside it and renamed into place (never half a
+    file); NaN and infinity are refused, as every ribpath reader refuses them."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
+        tmp.replace(target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return target

@@ -14,9 +14,10 @@ from __future__ import annotations
 import logging
 import re
 import warnings
+from collections import deque
 from typing import Any
 
-_MESSAGES: list[str] = []
+_MESSAGES: deque[str] = deque(maxlen=64)  # the latest; a long run cannot grow it
 _WINDOW: list[Any] = []  # the installed vtkOutputWindow, kept alive
 _VTK_TEXT = re.compile(r"^\w+: In .+?, line \d+\s*\n\w+ \(0x[0-9a-fA-F]+\):\s*", re.DOTALL)
 

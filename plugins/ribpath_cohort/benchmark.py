@@ -25,7 +25,7 @@ import numpy as np
 
 from ribpath.errors import PipelineError, RibpathError
 from ribpath.inputs import import_scene
-from ribpath.outputs import claim
+from ribpath.outputs import claim, write_json
 from ribpath.pipeline import (
     PipelineConfig,
     Runner,
@@ -414,7 +414,6 @@ def save_prepared(raw: dict[str, Any], out: FsPath, replace: bool = False) -> No
 
 def write_outputs(summary: dict[str, Any], out: FsPath, replace: bool = False) -> dict[str, FsPath]:
     """benchmark.json, pairs.csv, boxplot.png (Fig. 7) and report.html under ``out``."""
-    import json
 
     from ribpath.render.report import write_atomic, write_sections
 
@@ -483,7 +482,7 @@ def command(args: argparse.Namespace, registry: Registry) -> int:
         paths = write_outputs(summary, out, args.force)
         save_prepared(raw, out, args.force)
     if args.json:
-        write_json(FsPath(args.json), summary)
+        write_json(args.json, summary)
     for k in summary["ranking"]:
         m = summary["methods"][k]
         window = "" if m["in_window_rate"] is None else f", in window {m['in_window_rate']:.1%}"
@@ -499,11 +498,3 @@ def command(args: argparse.Namespace, registry: Registry) -> int:
             )
     console.print(f"report: {paths['report']}")
     return 0
-
-
-def write_json(path: FsPath, data: dict[str, Any]) -> None:
-    """The summary JSON, written whole or not at all."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
-    tmp.replace(path)

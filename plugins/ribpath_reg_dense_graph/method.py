@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 from ribpath import DataError
 from ribpath.branches import observed_branches
 from ribpath.geometry import check_cloud, field_bounds, kabsch
-from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
+from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names, point_labels
 from ribpath_reg_dense_graph import DenseGraphParams
 
 from .graph import STERNUM, template_graph
@@ -160,19 +160,13 @@ def run_dense_graph(inputs: Mapping[str, Any], p: DenseGraphParams) -> dict[str,
     fixed = np.asarray(fixed_poly.points, float)
     check_cloud(moving, "moving", 20)
     check_cloud(fixed, "fixed", 20)
-    if "label" not in moving_poly.point_data or "label_names" not in moving_poly.field_data:
+    labels, names = point_labels(moving_poly)
+    if labels is None:
         raise DataError("moving: the dense graph needs the template cloud's labels (P_ct)")
-    if "label" not in fixed_poly.point_data or "label_names" not in fixed_poly.field_data:
+    if point_labels(fixed_poly)[0] is None:
         raise DataError("fixed: the dense graph needs P_us labelled by side (compounding)")
     initial = inputs.get("initial") or LinearTransform.identity()
-    fit = register(
-        moving,
-        np.asarray(moving_poly.point_data["label"]),
-        label_names(moving_poly),
-        fixed_poly,
-        initial,
-        p,
-    )
+    fit = register(moving, labels, names, fixed_poly, initial, p)
     moved = fit["warp"](moving)
     transform = DisplacementFieldTransform.from_function(
         fit["warp"],

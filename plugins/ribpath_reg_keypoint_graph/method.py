@@ -11,15 +11,10 @@ from scipy.interpolate import RBFInterpolator
 from ribpath import DataError
 from ribpath.branches import observed_branches
 from ribpath.geometry import check_cloud, field_bounds
-from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
+from ribpath.scene import DisplacementFieldTransform, LinearTransform, point_labels
 from ribpath_reg_keypoint_graph import KeypointParams
 
 from .keypoints import axis_of, skeleton
-
-
-def _sides(poly: Any) -> tuple[np.ndarray, dict[str, str]]:
-    labels = np.asarray(poly.point_data["label"])
-    return labels, label_names(poly)
 
 
 def run_keypoint_graph(inputs: Mapping[str, Any], p: KeypointParams) -> dict[str, Any]:
@@ -29,13 +24,12 @@ def run_keypoint_graph(inputs: Mapping[str, Any], p: KeypointParams) -> dict[str
     fixed = np.asarray(fixed_poly.points, float)
     check_cloud(moving, "moving", 20)
     check_cloud(fixed, "fixed", 20)
-    for name, poly in (("moving", moving_poly), ("fixed", fixed_poly)):
-        if "label" not in poly.point_data or "label_names" not in poly.field_data:
+    (m_labels, m_names), (f_labels, f_names) = point_labels(moving_poly), point_labels(fixed_poly)
+    for name, labels in (("moving", m_labels), ("fixed", f_labels)):
+        if labels is None:
             raise DataError(f"{name}: the keypoint graph needs a labelled cloud")
     initial = inputs.get("initial") or LinearTransform.identity()
     aligned = initial.apply(moving)
-    m_labels, m_names = _sides(moving_poly)
-    f_labels, f_names = _sides(fixed_poly)
     midline = aligned.mean(axis=0)
     template = {
         n: aligned[m_labels == v]

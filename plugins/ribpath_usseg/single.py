@@ -12,7 +12,6 @@ class and class probabilities of every frame.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ribpath import DataError
+from ribpath.outputs import write_json
 from ribpath.vocabulary import FRAME_CLASSES as CLASSES
 
 PICTURES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
@@ -159,8 +159,7 @@ def command(args: argparse.Namespace, registry: Any) -> int:
             )
     doc = {"method": args.method, "frames": rows}
     if args.json:
-        path = Path(args.json)
-        _write_atomic(path, lambda p: Path(p).write_text(json.dumps(doc, indent=1) + "\n"))
+        write_json(args.json, doc)
     for r in rows:
         best = r["probabilities"][r["class"]]
         print(f"{r['file']}[{r['frame']}]: {r['class']} (p = {best:.2f}), {r['mask_pixels']} px")
