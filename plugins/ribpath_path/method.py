@@ -61,13 +61,26 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
         fixed_labels, fixed_names = point_labels(fixed)
         sternum = [v for v, n in fixed_names.items() if n == "sternum"]
         cartilage = patient if fixed_labels is None else patient[~np.isin(fixed_labels, sternum)]
-    path = transfer(inputs["waypoints"], template, moved, labels, names, patient, cartilage, p)
+    path = transfer(
+        inputs["waypoints"],
+        template,
+        moved,
+        labels,
+        names,
+        patient,
+        cartilage,
+        p,
+        inputs["transform"].apply,
+    )
     flags: dict[str, int] = {}
     for w in path.waypoints:
         for f in w.attrs["flags"]:
             flags[f] = flags.get(f, 0) + 1
     unsafe = [w.id for w in path.waypoints if w.safe is False]
     fits = [w.attrs["fit_rms_mm"] for w in path.waypoints if w.attrs["fit_rms_mm"] is not None]
+    diagnostics: dict[str, Any] = {"flags": flags, "unsafe_ids": unsafe}
+    if fixed is not None:
+        diagnostics["residual_mm"] = _residuals(moved, fixed)
     return {
         "waypoints": path,
         "metrics": {
@@ -75,8 +88,28 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
             "checked": sum(w.safe is not None for w in path.waypoints),
             "fit_rms_mean_mm": float(np.mean(fits)) if fits else float("nan"),
         },
-        "diagnostics": {"flags": flags, "unsafe_ids": unsafe},
+        "diagnostics": diagnostics,
     }
+
+
+def _residuals(moved: np.ndarray, fixed: Any) -> dict[str, float]:
+    """How well the registered template explains the patient's cloud: the median distance
+    (mm) of its points to the moved template, in all and per labelled part (left, right,
+    sternum), so a side the registration missed shows."""
+    from ribpath.geometry import nearest_distances
+
+    points = np.asarray(fixed.points, float)
+    if not len(points):
+        return {}
+    dist = nearest_distances(points, moved)
+    out = {"all": round(float(np.median(dist)), 4)}
+    labels, names = point_labels(fixed)
+    if labels is not None:
+        for value, name in sorted(names.items()):
+            mine = labels == value
+            if mine.any():
+                out[name] = round(float(np.median(dist[mine])), 4)
+    return out
 
 
 def run_evaluation(inputs: Mapping[str, Any], p: EvaluationParams) -> dict[str, Any]:

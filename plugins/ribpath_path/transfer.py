@@ -10,6 +10,8 @@ cartilages must be observed near it (support), and the probe must look through t
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -18,6 +20,17 @@ from ribpath.scene import Path, Waypoint
 
 from .params import TransferParams
 from .window import check
+
+# the flags that make a waypoint unsafe ('non_rigid' only warns: the fit is still the best one)
+UNSAFE = {
+    "few_points",
+    "unsupported",
+    "folded",
+    "over_bone",
+    "shadowed",
+    "unbracketed",
+    "no_direction",
+}
 
 
 def _members(w: Waypoint, n: int, labels: np.ndarray | None, names: dict[int, str]) -> list:
@@ -37,6 +50,14 @@ def _observed(points: np.ndarray, tree: cKDTree | None, within_mm: float) -> flo
     return float(np.mean(np.isfinite(tree.query(points, distance_upper_bound=within_mm)[0])))
 
 
+def jacobian_det(warp: Callable[[np.ndarray], np.ndarray], at: np.ndarray, step: float) -> float:
+    """Determinant of the map's Jacobian at ``at`` by central differences ``step`` mm wide:
+    below zero the field folds over there (it turns space inside out)."""
+    probes = at + np.concatenate([np.eye(3), -np.eye(3)]) * step
+    out = np.asarray(warp(probes), float)
+    return float(np.linalg.det((out[:3] - out[3:]).T / (2 * step)))
+
+
 def transfer(
     path: Path,
     template: np.ndarray,
@@ -46,11 +67,13 @@ def transfer(
     patient: np.ndarray | None,
     cartilage: np.ndarray | None,
     local: TransferParams,
+    warp: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Path:
     """Carry every waypoint of ``path``; ``moved[i]`` is where ``template[i]`` registered to.
 
     ``patient`` is the patient's bone cloud (the window check); ``cartilage`` its cartilage
     part (the support check: a sternum plane beside a missing cartilage is no evidence of it).
+    ``warp`` is the registration's map, when known (the fold-over check).
     """
     probe = local.probe(local.margin_mm)
     tree = cKDTree(template)
@@ -87,6 +110,11 @@ def transfer(
         aperture = r @ np.asarray(w.attrs["aperture"]) if "aperture" in w.attrs else None
         if np.isfinite(fit) and fit > local.max_fit_mm:
             flags.append("non_rigid")
+        if warp is not None:
+            det = jacobian_det(warp, w.position, local.radius_mm / 4)
+            attrs["jacobian_det"] = round(det, 4)
+            if det <= 0:
+                flags.append("folded")
         fit_rms = round(float(fit), 4) if np.isfinite(fit) else None  # None: nothing to fit
         attrs.update(points=len(idx), radius_mm=radius, fit_rms_mm=fit_rms)
         safe = None
@@ -105,14 +133,15 @@ def transfer(
                     else None,
                     shadow=round(win.shadow, 4),
                     centre_clear=win.centre_clear,
+                    bracketed=win.bracketed,
                 )
                 if not win.in_window:
                     flags.append("over_bone" if not win.centre_clear else "shadowed")
+                elif not win.bracketed:
+                    flags.append("unbracketed")
             else:
                 flags.append("no_direction")
-            safe = not (
-                {"few_points", "unsupported", "over_bone", "shadowed", "no_direction"} & set(flags)
-            )
+            safe = not (UNSAFE & set(flags))
         if aperture is not None:
             attrs["aperture"] = aperture.round(6).tolist()
         attrs["flags"] = flags

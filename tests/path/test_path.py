@@ -11,6 +11,7 @@ from ribpath.errors import RibpathError
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import LinearTransform, label_names, labelled_points
+from ribpath_path.transfer import UNSAFE
 
 SEED = 7
 
@@ -108,6 +109,20 @@ def test_a_partial_template_is_planned_on_the_spaces_in_view(registry, subject):
     assert "\n" not in str(err.value)
 
 
+def swept_face(patient, keep=None):
+    """What a sweep sees of the patient's true surface: the face towards the probe (the
+    template's front, posed), optionally only the points ``keep``."""
+    from ribpath_ct.extract import facing_part
+
+    surface = patient.get("gt_cartilage_surface").data
+    pose = np.array(patient.get("gt_anatomy").data["pose"])
+    mask = facing_part(surface, pose[:3, :3] @ [0.0, -1.0, 0.0], 60.0)
+    if keep is not None:
+        mask &= keep
+    labels = np.asarray(surface.point_data["label"])
+    return labelled_points(np.asarray(surface.points)[mask], labels[mask], label_names(surface))
+
+
 def _transfer(registry, template, patient, transform, fixed=None):
     return _run(
         registry,
@@ -116,9 +131,8 @@ def _transfer(registry, template, patient, transform, fixed=None):
             "waypoints": _plan(registry, template)["waypoints"],
             "moving": front_face(template.get("gt_cartilage_surface").data),
             "transform": transform,
-            "fixed": patient.get("gt_cartilage_surface").data if fixed is None else fixed,
+            "fixed": swept_face(patient) if fixed is None else fixed,
         },
-        margin_mm=0.0,  # the whole true surface: no unseen cartilage edges to allow for
     )
 
 
@@ -154,7 +168,18 @@ def test_a_bad_transform_gets_every_waypoint_off_the_window_flagged(registry, su
     assert table["outside_window"] >= 6
     assert table["outside_flagged"] == table["outside_window"]
     unsafe = [w for w in out["waypoints"].waypoints if w.safe is False]
-    assert all({"over_bone", "shadowed"} & set(w.attrs["flags"]) for w in unsafe)
+    assert all(UNSAFE & set(w.attrs["flags"]) for w in unsafe)  # each says why
+
+
+def test_a_field_that_folds_over_flags_every_waypoint_it_turns_inside_out(registry, subject):
+    template, patient, truth_map = subject
+    mirror = np.diag([-1.0, 1.0, 1.0, 1.0])  # left-right turned inside out: det J = -1
+    out = _transfer(registry, template, patient, LinearTransform(truth_map.matrix @ mirror))
+    for w in out["waypoints"].waypoints:
+        assert w.attrs["jacobian_det"] == pytest.approx(-1.0)
+        assert "folded" in w.attrs["flags"] and w.safe is False
+    good = _transfer(registry, template, patient, truth_map)
+    assert all(w.attrs["jacobian_det"] == pytest.approx(1.0) for w in good["waypoints"].waypoints)
 
 
 def test_a_registration_far_off_the_patient_is_unknown_never_in_the_window(registry, subject):
@@ -175,8 +200,7 @@ def test_waypoints_next_to_a_branch_the_sweep_missed_are_unsupported(registry, s
     names = label_names(surface)
     labels = np.asarray(surface.point_data["label"])
     keep = labels != {n: v for v, n in names.items()}["L3"]
-    fixed = labelled_points(np.asarray(surface.points)[keep], labels[keep], names)
-    out = _transfer(registry, template, patient, truth_map, fixed)
+    out = _transfer(registry, template, patient, truth_map, swept_face(patient, keep))
     for w in out["waypoints"].waypoints:
         depends = w.side == "L" and "3" in w.space
         assert ("unsupported" in w.attrs["flags"]) == depends, (w.id, w.attrs["support"])

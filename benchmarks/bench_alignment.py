@@ -1,0 +1,151 @@
+"""Alignment and registration on phantom cohorts, per pair and per waypoint, with the safety
+flags set against the truth: the tool behind the held-out protocol (docs/benchmarks.md).
+
+    python benchmarks/bench_alignment.py --seeds 3,4 --cache cohorts \
+        [--methods alignment-only,registration.dense-graph] [--set alignment.per_side=false] \
+        [--partial 0.45] [--json out.json]
+
+Templates and patients are prepared as ``ribpath benchmark`` prepares them (true masks) and
+kept under ``--cache`` (a cohort is prepared once, then every variant reads it). ``--partial F``
+keeps only the patient points on the sternal share F of each cartilage (and the sternum), as a
+sweep that saw only the medial part of each space: the fraction along a cartilage is the
+phantom's own (the ``fraction`` array of its true surface).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ribpath.pipeline import PipelineConfig, Runner, apply_overrides, jsonable, load_pipeline
+from ribpath.registry import Registry
+from ribpath.scene import Node, Scene
+from ribpath_cohort.benchmark import (
+    ALIGNMENT_ONLY,
+    PAIR_STAGES,
+    Cohort,
+    prepare_patient,
+    prepare_template,
+)
+
+SEGMENTATION = "usseg.ground-truth"
+
+
+def prepared(cache: FsPath, seed: int, templates: int, patients: int) -> tuple[dict, dict]:
+    """Template and patient scenes of cohort ``seed``, prepared once into ``cache``."""
+    c = Cohort.of(seed, templates, patients, methods=(), segmentations=(SEGMENTATION,))
+    out_t, out_p = {}, {}
+    for kind, seeds, make, out in (
+        ("template", c.templates, lambda s: prepare_template(c, s), out_t),
+        ("patient", c.patients, lambda s: prepare_patient(c, s, SEGMENTATION), out_p),
+    ):
+        for s in seeds:
+            folder = cache / f"{kind}-{s}"
+            if not (folder / "scene.json").is_file():
+                Scene(list(make(s)["nodes"])).save(folder, replace=True)
+            out[s] = Scene.load(folder)
+    return out_t, out_p
+
+
+def crop_partial(scene: Scene, share: float) -> None:
+    """Keep the patient points on the sternal ``share`` of each cartilage, and the sternum."""
+    truth = scene.get("gt_cartilage_surface").data
+    names = {int(k): v for k, v in (s.split(":", 1) for s in truth.field_data["label_names"])}
+    sternum = [v for v, n in names.items() if n == "sternum"]
+    keep_truth = np.isin(truth.point_data["label"], sternum) | (
+        np.asarray(truth.point_data["fraction"]) <= share
+    )
+    node = scene.get("us_points")
+    cloud = node.data.copy()
+    nearest = cKDTree(np.asarray(truth.points)).query(np.asarray(cloud.points))[1]
+    cloud = cloud.extract_points(keep_truth[nearest], adjacent_cells=False).cast_to_poly_points()
+    scene.add(Node(node.id, node.kind, cloud, node.frame, dict(node.meta)))
+
+
+def run_pair(
+    registry: Registry, template: Scene, patient: Scene, methods: list[str], sets: list[str]
+) -> dict[str, Any]:
+    """The alignment, then every method from it, transferred and scored."""
+    scene = Scene([*template, *patient])
+    config = apply_overrides(load_pipeline(None), sets)
+    align = [s for s in config.steps if s.stage == "alignment"]
+    record = Runner(registry, PipelineConfig(name="pair", steps=align)).run(scene)[0]
+    out: dict[str, Any] = {"alignment": jsonable(record.diagnostics)}
+    for method in methods:
+        run = Scene(list(scene))
+        chain = [s.model_copy(deep=True) for s in config.steps if s.stage in PAIR_STAGES[1:]]
+        if method == ALIGNMENT_ONLY:
+            chain = chain[1:]
+            aligned = run.get("alignment")
+            moved = run.get("cartilage_points").data.copy()
+            moved.points = aligned.data.apply(np.asarray(moved.points))
+            run.add(Node("transform", "transform", aligned.data, "none", {}))
+            run.add(Node("registered_points", "points", moved, "patient"))
+        else:
+            reg = next(s for s in chain if s.stage == "registration")
+            if reg.method != method:
+                reg.method, reg.params = method, {}
+        Runner(registry, PipelineConfig(name="pair", steps=chain)).run(run)
+        table = run.get("evaluation").data
+        path = {w.id: w for w in run.get("patient_waypoints").data.waypoints}
+        rows = []
+        for r in table["waypoints"]:
+            w = path[r["id"]]
+            rows.append({**r, "flags": w.attrs.get("flags", []), "attrs": _plain(w.attrs)})
+        out[method] = {"mean_mm": table["path_error_mm"]["mean"], "waypoints": rows}
+    return out
+
+
+def _plain(attrs: dict) -> dict:
+    return {k: v for k, v in attrs.items() if isinstance(v, (int, float, str, bool, type(None)))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="3,4", help="cohort seeds, comma-separated")
+    ap.add_argument("--templates", type=int, default=5)
+    ap.add_argument("--patients", type=int, default=2)
+    ap.add_argument("--cache", default="cohorts", help="folder of prepared scenes")
+    ap.add_argument("--methods", default=ALIGNMENT_ONLY)
+    ap.add_argument("--set", action="append", default=[], metavar="STEP.PARAM=VALUE")
+    ap.add_argument("--partial", type=float, help="sternal share of each cartilage seen")
+    ap.add_argument("--json", help="write every pair's result here")
+    a = ap.parse_args()
+    registry = Registry()
+    methods = a.methods.split(",")
+    results = []
+    for seed in (int(s) for s in a.seeds.split(",")):
+        templates, patients = prepared(
+            FsPath(a.cache) / f"seed-{seed}", seed, a.templates, a.patients
+        )
+        for t, tp in templates.items():
+            for p, pp in patients.items():
+                if a.partial is not None:
+                    pp = Scene(list(pp))
+                    crop_partial(pp, a.partial)
+                r = run_pair(registry, tp, pp, methods, a.set)
+                results.append({"seed": seed, "template": t, "patient": p, **r})
+                line = "  ".join(f"{m} {r[m]['mean_mm']:6.2f}" for m in methods)
+                print(f"{seed} {t} {p}  {line}", flush=True)
+    print("\n| method | mean (mm) | pairs > 4 mm | max pair | truly off / flagged |")
+    print("|---|---|---|---|---|")
+    for m in methods:
+        means = np.array([r[m]["mean_mm"] for r in results])
+        rows = [w for r in results for w in r[m]["waypoints"]]
+        off = [w for w in rows if w.get("window") in ("outside", "unknown")]
+        flagged = sum(w["safe"] is False for w in off)
+        print(
+            f"| {m} | {means.mean():.2f} | {(means > 4).sum()} | {means.max():.2f} | "
+            f"{len(off)} / {flagged} |"
+        )
+    if a.json:
+        FsPath(a.json).write_text(json.dumps(results, indent=1, default=float) + "\n")
+
+
+if __name__ == "__main__":
+    main()
