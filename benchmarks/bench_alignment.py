@@ -2,7 +2,7 @@
 flags set against the truth: the tool behind the held-out protocol (docs/benchmarks.md).
 
     python benchmarks/bench_alignment.py --seeds 3,4 --cache cohorts \
-        [--methods alignment-only,registration.dense-graph] [--set alignment.per_side=false] \
+        [--methods alignment-only,registration.dense-graph] [--set alignment.shift_mm=15] \
         [--partial 0.45] [--json out.json]
 
 Templates and patients are prepared as ``ribpath benchmark`` prepares them (true masks) and

@@ -3,6 +3,8 @@
     python benchmarks/bench_cpd.py [--points 1500] [--large 30000]
 
 Input: probreg's face-x -> face-y (23,728 points, rows correspond), ../shared/data/peers/.
+A last row fits two subsamples whose rows differ (as two scans' would): the row error then
+shows how much of the subsample figure comes from rows that correspond.
 The peers run with their default parameters on a common subsample of ``--points`` rows (at the
 full 23,728 points pycpd needs an M x N matrix per step, several GB, and hours); ribpath runs on
 the same subsample and on the full clouds. Error: mean distance of each moved point to its
@@ -22,6 +24,10 @@ import numpy as np
 import pyvista as pv
 
 from ribpath.registry import Registry
+from ribpath_reg_cpd import CpdParams
+from ribpath_reg_cpd.cpd import cpd_nonrigid
+
+CPD_ARGS = ("beta", "lam", "w", "max_iterations", "tolerance", "max_points", "rank")
 
 PEERS = Path(__file__).resolve().parents[2] / "shared" / "data" / "peers"
 
@@ -75,6 +81,14 @@ def main() -> None:
     results.append(("probreg 0.3.8 registration_cpd nonrigid", args.points, err(moved, ys), sec))
     moved, sec = ours(reg, x, y)
     results.append(("ribpath registration.cpd (full clouds)", len(x), err(moved, y), sec))
+    # two subsamples of the same size whose rows do not correspond (as two scans'): the fitted
+    # field moves every row of x, scored against its partner in y
+    rng = np.random.default_rng(1)
+    a, b = rng.choice(len(x), 2000, replace=False), rng.choice(len(x), 2000, replace=False)
+    t = time.perf_counter()
+    fit = cpd_nonrigid(x[a], y[b], **{k: getattr(CpdParams(), k) for k in CPD_ARGS})
+    sec = time.perf_counter() - t
+    results.append(("ribpath CPD, 2,000 + 2,000 rows that differ", len(x), err(fit(x), y), sec))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
     print(f"before registration: mean error {err(xs, ys):.3f} (subsample), {err(x, y):.3f} (full)")
     print("| method | points | mean error | seconds |\n|---|---|---|---|")
