@@ -91,6 +91,10 @@ def main() -> None:
     results.append(("ribpath CPD, 2,000 + 2,000 rows that differ", len(x), err(fit(x), y), sec))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
     print(f"before registration: mean error {err(xs, ys):.3f} (subsample), {err(x, y):.3f} (full)")
+    from scipy.spatial import cKDTree
+
+    spacing = np.median(cKDTree(x).query(x, k=2)[0][:, 1])
+    print(f"face-x: median nearest-neighbour spacing {spacing:.2f} mm")
     print("| method | points | mean error | seconds |\n|---|---|---|---|")
     for name, n, e, s in results:
         print(f"| {name} | {n} | {e:.3f} | {s:.2f} |")
