@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from ribpath import DataError
+from ribpath.geometry import nearest_distances
 from ribpath.scene import point_labels
 
 from .evaluate import score_path, score_surface
@@ -55,7 +56,8 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
         raise DataError("the transform gave no finite position for every template point")
     labels, names = point_labels(cloud)
     fixed = inputs.get("fixed")
-    patient = cartilage = None
+    patient = cartilage = fixed_labels = None
+    fixed_names: dict[int, str] = {}
     if fixed is not None:
         patient = np.asarray(fixed.points, float)
         fixed_labels, fixed_names = point_labels(fixed)
@@ -79,8 +81,8 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
     unsafe = [w.id for w in path.waypoints if w.safe is False]
     fits = [w.attrs["fit_rms_mm"] for w in path.waypoints if w.attrs["fit_rms_mm"] is not None]
     diagnostics: dict[str, Any] = {"flags": flags, "unsafe_ids": unsafe}
-    if fixed is not None:
-        diagnostics["residual_mm"] = _residuals(moved, fixed)
+    if patient is not None:
+        diagnostics["residual_mm"] = _residuals(moved, patient, fixed_labels, fixed_names)
     return {
         "waypoints": path,
         "metrics": {
@@ -92,18 +94,16 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
     }
 
 
-def _residuals(moved: np.ndarray, fixed: Any) -> dict[str, float]:
-    """How well the registered template explains the patient's cloud: the median distance
-    (mm) of its points to the moved template, in all and per labelled part (left, right,
-    sternum), so a side the registration missed shows."""
-    from ribpath.geometry import nearest_distances
-
-    points = np.asarray(fixed.points, float)
+def _residuals(
+    moved: np.ndarray, points: np.ndarray, labels: np.ndarray | None, names: dict[int, str]
+) -> dict[str, float]:
+    """How well the registered template explains the patient's cloud ``points``: the median
+    distance (mm) of its points to the moved template, in all and per labelled part (left,
+    right, sternum), so a side the registration missed shows."""
     if not len(points):
         return {}
     dist = nearest_distances(points, moved)
     out = {"all": round(float(np.median(dist)), 4)}
-    labels, names = point_labels(fixed)
     if labels is not None:
         for value, name in sorted(names.items()):
             mine = labels == value

@@ -153,6 +153,8 @@ def test_the_true_map_transfers_every_waypoint_safe_and_in_the_window(registry, 
     out = _transfer(registry, template, patient, truth_map)
     assert all(w.safe for w in out["waypoints"].waypoints), out["diagnostics"]
     assert out["metrics"]["fit_rms_mean_mm"] < 1e-6
+    residual = out["diagnostics"]["residual_mm"]  # the template explains the sweep's cloud
+    assert residual["all"] < 1.0 and residual["L2"] < 1.0 and residual["sternum"] < 1.0
     table = _evaluate(registry, patient, out["waypoints"])
     assert table["path_error_mm"]["mean"] < 1.5  # the planning error alone
     assert table["in_window_rate"] == 1.0
@@ -189,6 +191,7 @@ def test_a_registration_far_off_the_patient_is_unknown_never_in_the_window(regis
     out = _transfer(registry, template, patient, LinearTransform(truth_map.matrix @ far))
     table = _evaluate(registry, patient, out["waypoints"])
     n = len(out["waypoints"].waypoints)
+    assert out["diagnostics"]["residual_mm"]["all"] > 500  # nothing of the patient explained
     assert table["in_window_rate"] == 0.0
     assert table["unknown_window"] == n and table["outside_window"] == 0
     assert table["unknown_flagged"] == n  # nothing to support them: every one unsafe
