@@ -9,14 +9,17 @@ import numpy as np
 import open3d as o3d
 
 from ribpath.branches import SIDES
-from ribpath.geometry import check_cloud, kabsch, nearest_distances, pca_frame
+from ribpath.geometry import check_cloud, nearest_distances, pca_frame
 from ribpath.scene import LinearTransform, label_names
 from ribpath_align import AlignParams
+from ribpath_align.symmetry import mirror_plane, planar_icp, symmetry_frame
 
 reg = o3d.pipelines.registration
 
 
-def _comparable(poly: Any, branches: tuple[int, ...]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def _comparable(
+    poly: Any, branches: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """The points both kinds of cloud show, and the centroid of each named part.
 
     A CT cloud holds the whole sternum, a sweep only the stretch beside the cartilages it
@@ -24,11 +27,11 @@ def _comparable(poly: Any, branches: tuple[int, ...]) -> tuple[np.ndarray, dict[
     principal axis) before it weighs on the PCA frame. Branch labels (L2..R5) also count
     towards their side (``left``/``right``), which is all a compounded cloud can name; branches
     numbered outside ``branches`` are left out, unless they are all the cloud has (a template
-    of the costal margin alone).
+    of the costal margin alone). Also each kept point's side: +1 left, -1 right, 0 unnamed.
     """
     pts = np.asarray(poly.points, float)
     if "label" not in poly.point_data or "label_names" not in poly.field_data:
-        return pts, {}
+        return pts, np.zeros(len(pts), int), {}
     labels = np.asarray(poly.point_data["label"])
     names = label_names(poly)
     sternum = np.isin(labels, [v for v, n in names.items() if n == "sternum"])
@@ -42,17 +45,20 @@ def _comparable(poly: Any, branches: tuple[int, ...]) -> tuple[np.ndarray, dict[
         lo, hi = along[~sternum].min(), along[~sternum].max()
         keep &= ~sternum | ((along >= lo) & (along <= hi))
     groups: dict[str, np.ndarray] = {}
+    sides = np.zeros(len(pts), int)
     for value, name in names.items():
         groups.setdefault(name, np.zeros(len(pts), bool))[labels == value] = True
         side = SIDES.get(name[:1]) if name[1:].isdigit() else None
+        side = side or (name if name in ("left", "right") else None)
         if side:
             groups.setdefault(side, np.zeros(len(pts), bool))[labels == value] = True
+            sides[labels == value] = 1 if side == "left" else -1
     centroids = {
         name: np.median(pts[mask & keep], axis=0)
         for name, mask in groups.items()
         if (mask & keep).sum() >= 10
     }
-    return pts[keep], centroids
+    return pts[keep], sides[keep], centroids
 
 
 def _thin(points: np.ndarray, count: int) -> np.ndarray:
@@ -61,15 +67,44 @@ def _thin(points: np.ndarray, count: int) -> np.ndarray:
 
 
 def _frame_maps() -> list[np.ndarray]:
-    """The proper signed permutations that keep the thinnest (third) axis third: every way
-    one PCA frame can map onto another whose first two axes may have swapped."""
+    """The proper signed permutations that keep the first axis (the symmetry plane's normal)
+    first: every way one symmetry frame can map onto another whose in-plane axes may have
+    swapped or flipped (eight in all)."""
     maps = []
-    for order in ((0, 1, 2), (1, 0, 2)):
+    for order in ((0, 1, 2), (0, 2, 1)):
         for signs in np.array(np.meshgrid([1, -1], [1, -1], [1, -1])).T.reshape(-1, 3):
-            m = np.diag(signs.astype(float))[list(order)]
+            m = np.eye(4)
+            m[:3, :3] = np.diag(signs.astype(float))[list(order)]
             if np.linalg.det(m) > 0:
                 maps.append(m)
     return maps
+
+
+def _side_sense(poly_groups: dict[str, np.ndarray]) -> np.ndarray | None:
+    """From the right side's centroid to the left's, when the cloud names both."""
+    if "left" in poly_groups and "right" in poly_groups:
+        return poly_groups["left"] - poly_groups["right"]
+    return None
+
+
+def _own_frame(points: np.ndarray, sides: np.ndarray, groups: dict[str, np.ndarray], gate: float):
+    """A cloud's symmetry frame (own -> world, 4 x 4) and how symmetric the cloud is: the
+    plane is sought from the widest and the second principal axis, the more symmetric wins;
+    its normal points to the cloud's left when the cloud names its sides."""
+    _, axes, _ = pca_frame(points)
+    guesses = [axes[0], axes[1]]
+    sense = _side_sense(groups)
+    if sense is not None:
+        guesses.append(sense)
+    planes = [mirror_plane(points, sides, g, gate) for g in guesses]
+    normal, offset, share = max(planes, key=lambda q: q[2])
+    if sense is not None and normal @ sense < 0:
+        normal, offset = -normal, -offset
+    return symmetry_frame(points, normal, offset, axes[1]), share
+
+
+def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ m[:3, :3].T + m[:3, 3]
 
 
 def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
@@ -77,56 +112,41 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
     check_cloud(np.asarray(moving_poly.points, float), "moving", 10)
     check_cloud(np.asarray(fixed_poly.points, float), "fixed", 10)
-    moving, ga = _comparable(moving_poly, p.branches)
-    fixed, gb = _comparable(fixed_poly, p.branches)
+    moving, sides_a, ga = _comparable(moving_poly, p.branches)
+    fixed, sides_b, gb = _comparable(fixed_poly, p.branches)
     a, b = _thin(moving, p.max_points), _thin(fixed, p.max_points)
-    ca, axes_a, _ = pca_frame(a)
-    cb, axes_b, _ = pca_frame(b)
+    wa, sym_a = _own_frame(a, _thin(sides_a, p.max_points), ga, p.gate_mm)
+    wb, sym_b = _own_frame(b, _thin(sides_b, p.max_points), gb, p.gate_mm)
+    a_own = _apply(np.linalg.inv(wa), a)
+    b_own = _apply(np.linalg.inv(wb), b)
     shared = sorted(set(ga) & set(gb))
     pa = np.array([ga[k] for k in shared]).reshape(-1, 3)
     pb = np.array([gb[k] for k in shared]).reshape(-1, 3)
-    starts = []
-    for frame in _frame_maps():
-        r = axes_b.T @ frame @ axes_a
-        start = np.eye(4)
-        start[:3, :3], start[:3, 3] = r, cb - r @ ca
-        starts.append(start)
-    if len(shared) >= 3:  # labelled anatomy on both sides: fit the label centroids
-        starts.append(kabsch(pa, pb))
-    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a))
-    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(b))
 
-    def refine(start: np.ndarray) -> tuple[float, np.ndarray]:
-        """The hypothesis refined by ICP, and its score."""
-        m = start
-        if p.icp_iterations:  # every observed point looks for its template partner
-            fit = reg.registration_icp(
-                target,
-                source,
-                3 * p.gate_mm,
-                np.linalg.inv(start),
-                reg.TransformationEstimationPointToPoint(),
-                reg.ICPConvergenceCriteria(max_iteration=p.icp_iterations),
-            )
-            m = np.linalg.inv(np.asarray(fit.transformation))
-        moved = a @ m[:3, :3].T + m[:3, 3]
+    def refine(frame: np.ndarray, start: np.ndarray) -> tuple[float, np.ndarray]:
+        """Hypothesis ``frame`` (template own -> patient own) refined by the planar ICP of
+        the patient's points onto the template from ``start``, and its score."""
+        fitted = planar_icp(b_own, _apply(frame, a_own), start, 3 * p.gate_mm, p.icp_iterations)
+        m = wb @ np.linalg.inv(fitted) @ frame @ np.linalg.inv(wa)
+        moved = _apply(m, a)
         score = float((nearest_distances(moved, b) < p.gate_mm).mean())
         if shared:  # labels must land on their namesakes: 10 mm apart costs 0.2
-            gap = np.linalg.norm(pa @ m[:3, :3].T + m[:3, 3] - pb, axis=1).mean()
+            gap = np.linalg.norm(_apply(m, pa) - pb, axis=1).mean()
             score -= gap / 50.0
         return score, m
 
-    fits = [refine(start) for start in starts]
-    best = max(fits, key=lambda f: f[0])
+    frames = _frame_maps()
+    fits = [refine(frame, np.eye(4)) for frame in frames]
+    k = max(range(len(fits)), key=lambda i: fits[i][0])
+    best = fits[k]
     # the winning orientation, shifted in the chest's plane: a cartilage cloud repeats every
     # level, so ICP started half a level off can settle one level off
     shifted = []
     if p.shift_mm:
-        origin = starts[fits.index(best)]
         for du, dv in ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)):
-            start = origin.copy()
-            start[:3, 3] += p.shift_mm * (du * axes_b[0] + dv * axes_b[1])
-            shifted.append(refine(start))
+            start = np.eye(4)
+            start[:3, 3] = p.shift_mm * np.array([du, dv, 0.0])
+            shifted.append(refine(frames[k], start))
     runner_up = sorted(f[0] for f in fits)[-2]
     best = max([best, *shifted], key=lambda f: f[0])
     transform = LinearTransform(best[1])
@@ -138,5 +158,7 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
             "shifted_starts": len(shifted),
             "runner_up_margin": float(best[0] - runner_up),
             "shared_labels": len(shared),
+            "template_symmetry": sym_a,
+            "patient_symmetry": sym_b,
         },
     }
