@@ -87,20 +87,33 @@ def _side_sense(poly_groups: dict[str, np.ndarray]) -> np.ndarray | None:
     return None
 
 
-def _own_frame(points: np.ndarray, sides: np.ndarray, groups: dict[str, np.ndarray], gate: float):
-    """A cloud's symmetry frame (own -> world, 4 x 4) and how symmetric the cloud is: the
-    plane is sought from the widest and the second principal axis, the more symmetric wins;
-    its normal points to the cloud's left when the cloud names its sides."""
+def _own_frames(
+    points: np.ndarray, sides: np.ndarray, groups: dict[str, np.ndarray], gate: float
+) -> list[tuple[np.ndarray, float]]:
+    """A cloud's symmetry frames (own -> world, 4 x 4), each with how symmetric the cloud is
+    about it. The plane is sought from six normals 30 degrees apart in the plane of the two
+    widest principal axes (and, when the cloud names its sides, from right to left, the normal
+    then pointing left): a chest seen about as tall as wide has no telling principal axis. A
+    cloud that names its sides has one frame, the most symmetric; an unnamed one keeps the
+    two most symmetric, since such a chest can mirror nearly as well top to bottom."""
     _, axes, _ = pca_frame(points)
-    guesses = [axes[0], axes[1]]
     sense = _side_sense(groups)
+    turns = np.radians(np.arange(0, 180, 30))
+    guesses = [np.cos(t) * axes[0] + np.sin(t) * axes[1] for t in turns]
+    guesses += [sense] if sense is not None else []
+    planes = sorted((mirror_plane(points, sides, g, gate) for g in guesses), key=lambda q: -q[2])
     if sense is not None:
-        guesses.append(sense)
-    planes = [mirror_plane(points, sides, g, gate) for g in guesses]
-    normal, offset, share = max(planes, key=lambda q: q[2])
-    if sense is not None and normal @ sense < 0:
-        normal, offset = -normal, -offset
-    return symmetry_frame(points, normal, offset, axes[1]), share
+        normal, offset, share = planes[0]
+        if normal @ sense < 0:
+            normal, offset = -normal, -offset
+        planes = [(normal, offset, share)]
+    distinct = [planes[0]]
+    for plane in planes[1:]:  # starts that converged to a plane already kept add nothing
+        if len(distinct) < 2 and all(
+            abs(plane[0] @ q[0]) < np.cos(np.radians(10)) for q in distinct
+        ):
+            distinct.append(plane)
+    return [(symmetry_frame(points, n, d, axes[1]), share) for n, d, share in distinct]
 
 
 def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -115,17 +128,17 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     moving, sides_a, ga = _comparable(moving_poly, p.branches)
     fixed, sides_b, gb = _comparable(fixed_poly, p.branches)
     a, b = _thin(moving, p.max_points), _thin(fixed, p.max_points)
-    wa, sym_a = _own_frame(a, _thin(sides_a, p.max_points), ga, p.gate_mm)
-    wb, sym_b = _own_frame(b, _thin(sides_b, p.max_points), gb, p.gate_mm)
-    a_own = _apply(np.linalg.inv(wa), a)
-    b_own = _apply(np.linalg.inv(wb), b)
+    frames_a = _own_frames(a, _thin(sides_a, p.max_points), ga, p.gate_mm)
+    frames_b = _own_frames(b, _thin(sides_b, p.max_points), gb, p.gate_mm)
     shared = sorted(set(ga) & set(gb))
     pa = np.array([ga[k] for k in shared]).reshape(-1, 3)
     pb = np.array([gb[k] for k in shared]).reshape(-1, 3)
 
-    def refine(frame: np.ndarray, start: np.ndarray) -> tuple[float, np.ndarray]:
-        """Hypothesis ``frame`` (template own -> patient own) refined by the planar ICP of
-        the patient's points onto the template from ``start``, and its score."""
+    def refine(hypothesis: tuple, start: np.ndarray) -> tuple[float, np.ndarray]:
+        """A hypothesis (the two clouds' frames and a map between them) refined by the planar
+        ICP of the patient's points onto the template from ``start``, and its score."""
+        wa, wb, frame = hypothesis
+        a_own, b_own = _apply(np.linalg.inv(wa), a), _apply(np.linalg.inv(wb), b)
         fitted = planar_icp(b_own, _apply(frame, a_own), start, 3 * p.gate_mm, p.icp_iterations)
         m = wb @ np.linalg.inv(fitted) @ frame @ np.linalg.inv(wa)
         moved = _apply(m, a)
@@ -135,8 +148,10 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
             score -= gap / 50.0
         return score, m
 
-    frames = _frame_maps()
-    fits = [refine(frame, np.eye(4)) for frame in frames]
+    hypotheses = [
+        (wa, wb, frame) for wa, _ in frames_a for wb, _ in frames_b for frame in _frame_maps()
+    ]
+    fits = [refine(h, np.eye(4)) for h in hypotheses]
     k = max(range(len(fits)), key=lambda i: fits[i][0])
     best = fits[k]
     # the winning orientation, shifted in the chest's plane: a cartilage cloud repeats every
@@ -146,7 +161,7 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
         for du, dv in ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)):
             start = np.eye(4)
             start[:3, 3] = p.shift_mm * np.array([du, dv, 0.0])
-            shifted.append(refine(frames[k], start))
+            shifted.append(refine(hypotheses[k], start))
     runner_up = sorted(f[0] for f in fits)[-2]
     best = max([best, *shifted], key=lambda f: f[0])
     transform = LinearTransform(best[1])
@@ -158,7 +173,7 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
             "shifted_starts": len(shifted),
             "runner_up_margin": float(best[0] - runner_up),
             "shared_labels": len(shared),
-            "template_symmetry": sym_a,
-            "patient_symmetry": sym_b,
+            "template_symmetry": frames_a[0][1],
+            "patient_symmetry": frames_b[0][1],
         },
     }

@@ -1,0 +1,84 @@
+"""The alignment's symmetry planes: found from a poor first guess, and kept by its fits."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from ribpath.pipeline import run_source
+from ribpath.registry import Registry
+from ribpath.scene import label_names
+from ribpath_align.symmetry import mirror_plane, planar_fit, planar_icp
+from tests.conftest import rotation
+
+
+def _angle(u: np.ndarray, v: np.ndarray) -> float:
+    return float(
+        np.degrees(np.arccos(min(1.0, abs(u @ v) / np.linalg.norm(u) / np.linalg.norm(v))))
+    )
+
+
+def test_a_posed_mirror_symmetric_cloud_gives_back_its_plane_from_a_guess_25_degrees_off():
+    """A ladder of slanted bars and its mirror image, posed: normal and offset come back."""
+    rng = np.random.default_rng(5)
+    # a ladder of slanted bars on the left (+x), mirrored onto the right
+    t = rng.random(1500)
+    level = rng.integers(0, 5, 1500)
+    left = np.column_stack([10 + 60 * t, -5 * t**2, -25.0 * level - 15 * t])
+    pts = np.concatenate([left, left * [-1, 1, 1]]) + rng.normal(0, 0.5, (3000, 3))
+    sides = np.repeat([1, -1], 1500)
+    pose = rotation(20, -10, 35)
+    posed = pts @ pose.T + [40.0, -20.0, 300.0]
+    truth = pose @ [1.0, 0, 0]
+    guess = rotation(0, 0, 25) @ truth
+    normal, offset, share = mirror_plane(posed, sides, guess, 8.0)
+    assert _angle(normal, truth) < 0.5
+    assert abs(offset - truth @ [40.0, -20.0, 300.0]) < 0.5
+    assert share > 0.95
+
+
+def test_the_phantom_s_sweep_like_cloud_mirrors_about_its_true_mid_sagittal_plane():
+    """The sternal 60 % of each cartilage of a posed, deformed phantom, named by side as a
+    compounded cloud is: the plane is within 1.5 degrees of the one its left and right
+    cartilages' matching points (same fraction and angle) define."""
+    reg = Registry(only={"ribpath_phantom"})
+    surface = (
+        run_source(reg, "phantom.patient", {"seed": 45, "frames": 0, "yaw_deg": 60.0})
+        .get("gt_cartilage_surface")
+        .data
+    )
+    names, lab = label_names(surface), np.asarray(surface.point_data["label"])
+    frac, ang = np.asarray(surface.point_data["fraction"]), np.asarray(surface.point_data["angle"])
+    pts = np.asarray(surface.points)
+    diffs = []
+    for v, n in names.items():
+        if n[:1] == "L" and n[1:].isdigit():
+            r = next(k for k, m in names.items() if m == "R" + n[1:])
+            a, b = lab == v, lab == r
+            key = np.column_stack([100 * frac, 10 * np.cos(ang), 10 * np.sin(ang)])
+            mirrored = key * [1, 1, -1]
+            diffs.append(pts[a] - pts[b][cKDTree(mirrored[b]).query(key[a])[1]])
+    d = np.concatenate(diffs)
+    truth = np.linalg.svd(d, full_matrices=False)[2][0]
+    keep = frac < 0.6
+    sides = np.array([{"L": 1, "R": -1}.get(names[v][:1], 0) for v in lab])[keep]
+    thinnest = np.linalg.svd(pts[keep] - pts[keep].mean(axis=0), full_matrices=False)[2][2]
+    guess = Rotation.from_rotvec(np.radians(20) * thinnest).apply(truth)  # turned in the chest
+    normal, _, _ = mirror_plane(pts[keep], sides, guess, 8.0)
+    assert _angle(normal, truth) < 1.5
+
+
+def test_the_planar_fit_turns_about_the_first_axis_only_and_recovers_such_a_motion():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(200, 3)) * [30, 20, 5]
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = rotation(12, 0, 0), [3.0, -4.0, 5.0]
+    b = a @ m[:3, :3].T + m[:3, 3]
+    fit = planar_fit(a, b)
+    assert np.allclose(fit, m, atol=1e-9)
+    tilted = a @ rotation(0, 0, 10).T  # a turn about another axis is not in its reach
+    assert np.allclose(planar_fit(a, tilted)[:3, 0], [1, 0, 0])
+    start = np.eye(4)
+    start[:3, 3] = [0, 2.0, -2.0]
+    assert np.abs(planar_icp(a, b, start, 20.0, 50) - m).max() < 1e-3
