@@ -1,17 +1,20 @@
 """Coarse rigid alignment of the template cloud onto the patient cloud: ``alignment.sternum-pca``.
 
-Both clouds get a PCA frame (cartilages 2-5 and the sternum beside them: widest left-right,
-then cranio-caudal, thinnest antero-posterior). The proper rotations that map one frame onto
-the other are the hypotheses: the signs of the axes are ambiguous, and so is the order of the
-first two, since a chest's cartilages span about as much left-right as cranio-caudally and a
-sweep's partial view can swap them (eight in all). Each is refined by a short rigid ICP of
-the patient cloud onto the template (what a sweep saw is a part of the template, so every
-observed point has a partner, not the reverse) and scored by the fraction of moved points with
-a partner within ``gate_mm``, less a penalty when labels both clouds carry (sternum, L2..R5,
-left, right) land away from their namesakes; with three or more shared labels a fit of their
-centroids is one more hypothesis. The best is started again half a level off in the chest's
-plane (ICP can settle a whole cartilage level off), and the best of all wins; every
-registration method starts from it, so the patient may lie at any pose under the robot.
+Each cloud (cartilages 2-5 and the sternum beside them) gets a frame on its own plane of
+left-right symmetry, found by fitting the cloud's mirror image back onto it, left side onto
+right (``symmetry.py``; the guesses start from its two widest principal axes). A costal arch
+repeats every cartilage level, so a rigid fit free to turn in the chest's plane can leave one
+side a whole level off and still pair well; a person's two arches mirror each other far more
+closely than two people's match, so the fit keeps one plane on the other: it may turn about
+the plane's normal and move, nothing else. The eight signed maps between the two frames' in-
+plane axes (which is cranio-caudal is ambiguous in a sweep's partial view) are the
+hypotheses. Each is refined by that planar ICP of the patient cloud onto the template (what a
+sweep saw is a part of the template, so every observed point has a partner, not the reverse),
+its pairs reaching 3, 1 and 0.5 ``gate_mm``, and scored by the fraction of moved template
+points with a partner within ``gate_mm``, less a penalty when labels both clouds carry
+(sternum, left, right) land away from their namesakes. The best is started again half a
+level off in the chest's plane, and the best of all wins; every registration method starts
+from it, so the patient may lie at any pose under the robot.
 
 This module declares the methods; their code loads from ``method.py`` when one runs.
 """
@@ -30,7 +33,9 @@ class AlignParams(Params):
         description="cartilage numbers of a labelled template the alignment uses (the others, "
         "e.g. 1 and 6, a sweep sees only in part)",
     )
-    icp_iterations: int = Field(40, ge=0, le=500, description="ICP refinement per hypothesis")
+    icp_iterations: int = Field(
+        40, ge=0, le=500, description="planar ICP iterations per hypothesis and stage"
+    )
     shift_mm: float = Field(
         15.0,
         ge=0,
@@ -49,6 +54,6 @@ def ribpath_methods() -> list[Method]:
             stage="alignment",
             params=AlignParams,
             run="ribpath_align.method:run_align",
-            summary="PCA frames and label centroids as hypotheses, refined by ICP, best score wins",
+            summary="symmetry-plane frames as hypotheses, refined by planar ICP, best score wins",
         )
     ]

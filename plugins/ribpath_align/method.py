@@ -6,15 +6,12 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import open3d as o3d
 
 from ribpath.branches import SIDES
 from ribpath.geometry import check_cloud, nearest_distances, pca_frame
 from ribpath.scene import LinearTransform, label_names
 from ribpath_align import AlignParams
 from ribpath_align.symmetry import mirror_plane, planar_icp, symmetry_frame
-
-reg = o3d.pipelines.registration
 
 
 def _comparable(
@@ -139,7 +136,9 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
         ICP of the patient's points onto the template from ``start``, and its score."""
         wa, wb, frame = hypothesis
         a_own, b_own = _apply(np.linalg.inv(wa), a), _apply(np.linalg.inv(wb), b)
-        fitted = planar_icp(b_own, _apply(frame, a_own), start, 3 * p.gate_mm, p.icp_iterations)
+        fitted, fixed_own = start, _apply(frame, a_own)
+        for gate in (3 * p.gate_mm, p.gate_mm, p.gate_mm / 2):  # coarse to fine
+            fitted = planar_icp(b_own, fixed_own, fitted, gate, p.icp_iterations)
         m = wb @ np.linalg.inv(fitted) @ frame @ np.linalg.inv(wa)
         moved = _apply(m, a)
         score = float((nearest_distances(moved, b) < p.gate_mm).mean())

@@ -6,6 +6,10 @@ arches of one person mirror each other closely, far more closely than two people
 the mid-sagittal plane each cloud has of itself pins that turn. The plane is found by mirroring
 the cloud through a first guess and fitting the mirror image back onto the cloud (ICP, left
 onto right); the fitted improper motion is a reflection through the better plane.
+
+Both fits pair points under rules open3d's ICP has no room for (a mirrored left point only
+with a right one; a motion with one axis held), so they are written here, on SciPy's k-d tree
+and the host's Kabsch fit.
 """
 
 from __future__ import annotations
