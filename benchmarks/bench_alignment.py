@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ribpath.geometry import kabsch
 from ribpath.pipeline import PipelineConfig, Runner, apply_overrides, jsonable, load_pipeline
 from ribpath.registry import Registry
-from ribpath.scene import Node, Scene
+from ribpath.scene import Node, Scene, label_names
 from ribpath_cohort.benchmark import (
     ALIGNMENT_ONLY,
     PAIR_STAGES,
@@ -67,6 +68,52 @@ def crop_partial(scene: Scene, share: float) -> None:
     scene.add(Node(node.id, node.kind, cloud, node.frame, dict(node.meta)))
 
 
+def _keys(surface: Any, mask: np.ndarray, mirror: bool = False) -> np.ndarray:
+    """A true surface's points as (fraction, angle) coordinates that match across surfaces."""
+    frac = np.asarray(surface.point_data["fraction"])[mask]
+    angle = np.asarray(surface.point_data["angle"])[mask] * (-1 if mirror else 1)
+    return np.column_stack([100 * frac, 10 * np.cos(angle), 10 * np.sin(angle)])
+
+
+def true_pairs(a: Any, b: Any, left_right: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Matching points of two phantom true surfaces (same cartilage, fraction and angle); with
+    ``left_right``, of one surface's left cartilages and their mirror partners on the right."""
+    na, nb = label_names(a), label_names(b)
+    src, dst = [], []
+    for value, name in na.items():
+        if not name[1:].isdigit() or (left_right and name[0] != "L"):
+            continue
+        partner = "R" + name[1:] if left_right else name
+        match = [v for v, n in nb.items() if n == partner]
+        if not match:
+            continue
+        ma, mb = a.point_data["label"] == value, b.point_data["label"] == match[0]
+        idx = cKDTree(_keys(b, mb, left_right)).query(_keys(a, ma))[1]
+        src.append(np.asarray(a.points)[ma])
+        dst.append(np.asarray(b.points)[mb][idx])
+    return np.concatenate(src), np.concatenate(dst)
+
+
+def truth_checks(template: Scene, patient: Scene, alignment: dict) -> dict[str, float]:
+    """What the truth says of a pair: the waypoint error of the best rigid fit (least squares
+    on the matching points of the true surfaces), and how far (degrees) each of the alignment's
+    symmetry planes is from the plane the surface's left and right partners define."""
+    ta = template.get("template_gt_cartilage_surface").data
+    pa = patient.get("gt_cartilage_surface").data
+    m = kabsch(*true_pairs(ta, pa))
+    wt = {w.id: w.position for w in template.get("template_gt_waypoints").data.waypoints}
+    wp = {w.id: w.position for w in patient.get("gt_waypoints").data.waypoints}
+    err = [np.linalg.norm(m[:3, :3] @ wt[k] + m[:3, 3] - wp[k]) for k in wt if k in wp]
+    out = {"best_rigid_mm": float(np.mean(err))}
+    for key, surface in (("template_plane", ta), ("patient_plane", pa)):
+        if key in alignment:
+            left, right = true_pairs(surface, surface, left_right=True)
+            normal = np.linalg.svd(left - right, full_matrices=False)[2][0]
+            cos = abs(float(np.dot(normal, alignment[key][:3])))
+            out[f"{key}_deg"] = float(np.degrees(np.arccos(min(1.0, cos))))
+    return out
+
+
 def run_pair(
     registry: Registry, template: Scene, patient: Scene, methods: list[str], sets: list[str]
 ) -> dict[str, Any]:
@@ -76,6 +123,7 @@ def run_pair(
     align = [s for s in config.steps if s.stage == "alignment"]
     record = Runner(registry, PipelineConfig(name="pair", steps=align)).run(scene)[0]
     out: dict[str, Any] = {"alignment": jsonable(record.diagnostics)}
+    out["truth"] = truth_checks(template, patient, out["alignment"])
     for method in methods:
         run = Scene(list(scene))
         chain = [s.model_copy(deep=True) for s in config.steps if s.stage in PAIR_STAGES[1:]]
@@ -143,6 +191,13 @@ def main() -> None:
             f"| {m} | {means.mean():.2f} | {(means > 4).sum()} | {means.max():.2f} | "
             f"{len(off)} / {flagged} |"
         )
+    truth = [r["truth"] for r in results]
+    best = np.mean([t["best_rigid_mm"] for t in truth])
+    print(f"\nbest rigid fit to the true surfaces: {best:.2f} mm at the waypoints")
+    for key in ("template_plane_deg", "patient_plane_deg"):
+        values = [t[key] for t in truth if key in t]
+        if values:
+            print(f"{key[:-4]} off the true one: max {max(values):.2f} deg")
     if a.json:
         FsPath(a.json).write_text(json.dumps(results, indent=1, default=float) + "\n")
 

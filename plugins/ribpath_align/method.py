@@ -113,6 +113,11 @@ def _own_frames(
     return [(symmetry_frame(points, n, d, axes[1]), share) for n, d, share in distinct]
 
 
+def _plane(frame: np.ndarray) -> list[float]:
+    """A symmetry frame's plane as [nx, ny, nz, d] (n . x = d)."""
+    return [*map(float, frame[:3, 0]), float(frame[:3, 0] @ frame[:3, 3])]
+
+
 def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ m[:3, :3].T + m[:3, 3]
 
@@ -174,5 +179,8 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
             "shared_labels": len(shared),
             "template_symmetry": frames_a[0][1],
             "patient_symmetry": frames_b[0][1],
+            # the planes of the winning hypothesis: unit normal and offset (n . x = d, mm)
+            "template_plane": _plane(hypotheses[k][0]),
+            "patient_plane": _plane(hypotheses[k][1]),
         },
     }

@@ -19,6 +19,10 @@ from scipy.spatial import cKDTree
 
 from ribpath.geometry import kabsch
 
+# an ICP's motion is fixed by a few hundred well-spread pairs: every k-th point of a larger
+# cloud gives the same fit, at a fraction of the time
+FIT_POINTS = 1500
+
 
 def reflection(normal: np.ndarray, offset: float) -> np.ndarray:
     """The 4 x 4 reflection through the plane ``normal . x = offset``."""
@@ -42,7 +46,8 @@ def mirror_plane(
 
     ``sides`` (+1 left, -1 right, 0 unnamed) keeps partners honest: a mirrored left point
     pairs only with a right one and the reverse; unnamed points pair with unnamed ones."""
-    pts = np.asarray(points, float)
+    step = max(1, len(points) // FIT_POINTS)
+    pts, sides = np.asarray(points, float)[::step], np.asarray(sides)[::step]
     centre = pts.mean(axis=0)
     n = np.asarray(normal, float) / np.linalg.norm(normal)
     d = float(n @ centre)
@@ -70,8 +75,12 @@ def mirror_plane(
         values, vectors = np.linalg.eig(s[:3, :3])
         new = np.real(vectors[:, int(np.argmin(np.abs(values + 1.0)))])
         new /= np.linalg.norm(new)
-        n = new if new @ n >= 0 else -new
-        d = float(n @ (centre + s[:3, :3] @ centre + s[:3, 3]) / 2.0)
+        new = new if new @ n >= 0 else -new
+        offset = float(new @ (centre + s[:3, :3] @ centre + s[:3, 3]) / 2.0)
+        settled = i >= iterations // 2 and np.abs(new - n).max() < 1e-6 and abs(offset - d) < 1e-3
+        n, d = new, offset
+        if settled:  # the fine stage has converged
+            break
     return n, d, share
 
 
@@ -114,9 +123,11 @@ def planar_fit(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 def planar_icp(
     moving: np.ndarray, fixed: np.ndarray, start: np.ndarray, max_mm: float, iterations: int
 ) -> np.ndarray:
-    """ICP restricted to ``planar_fit``'s motions: ``moving`` (its points each find a partner
-    of ``fixed`` within ``max_mm``) from ``start``; the 4 x 4 map of ``moving``."""
+    """ICP restricted to ``planar_fit``'s motions: ``moving`` (at most ``FIT_POINTS`` of its
+    points, evenly picked, each finding a partner of ``fixed`` within ``max_mm``) from
+    ``start``, until a step moves less than a micrometre; the 4 x 4 map of ``moving``."""
     tree = cKDTree(fixed)
+    moving = moving[:: max(1, len(moving) // FIT_POINTS)]
     m = start.copy()
     for _ in range(iterations):
         moved = moving @ m[:3, :3].T + m[:3, 3]
@@ -126,6 +137,6 @@ def planar_icp(
             break
         step = planar_fit(moved[ok], fixed[idx[ok]])
         m = step @ m
-        if np.abs(step - np.eye(4)).max() < 1e-6:
+        if np.abs(step[:3, 3]).max() < 1e-3 and np.abs(step[:3, :3] - np.eye(3)).max() < 1e-5:
             break
     return m
