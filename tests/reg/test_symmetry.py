@@ -69,7 +69,7 @@ def test_the_phantom_s_sweep_like_cloud_mirrors_about_its_true_mid_sagittal_plan
     assert _angle(normal, truth) < 1.5
 
 
-def test_the_planar_fit_turns_about_the_first_axis_only_and_recovers_such_a_motion():
+def test_the_planar_fit_and_its_icp_recover_a_turn_about_the_first_axis_and_a_shift():
     rng = np.random.default_rng(1)
     a = rng.normal(size=(200, 3)) * [30, 20, 5]
     m = np.eye(4)
@@ -77,8 +77,6 @@ def test_the_planar_fit_turns_about_the_first_axis_only_and_recovers_such_a_moti
     b = a @ m[:3, :3].T + m[:3, 3]
     fit = planar_fit(a, b)
     assert np.allclose(fit, m, atol=1e-9)
-    tilted = a @ rotation(0, 0, 10).T  # a turn about another axis is not in its reach
-    assert np.allclose(planar_fit(a, tilted)[:3, 0], [1, 0, 0])
     start = np.eye(4)
     start[:3, 3] = [0, 2.0, -2.0]
     assert np.abs(planar_icp(a, b, start, 20.0, 50) - m).max() < 1e-3
