@@ -24,7 +24,13 @@ def _kernel(p: IcpParams) -> Any:
 
 
 def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
-    """Register ``moving`` onto ``fixed`` rigidly, starting from ``initial`` when given."""
+    """Register ``moving`` onto ``fixed`` rigidly, starting from ``initial`` when given.
+
+    ICP pairs each point of its source with the nearest of its target, so the source must be
+    the cloud whose every point has a partner: a sweep sees only part of what the template's CT
+    shows (no first or sixth cartilage, a stretch of the sternum). The fixed cloud is therefore
+    fitted onto the moving one, and the fit inverted.
+    """
     moving, fixed = inputs["moving"], inputs["fixed"]
     if moving.n_points < 3 or fixed.n_points < 3:
         raise ValueError(
@@ -32,7 +38,7 @@ def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
             f"fixed {fixed.n_points})"
         )
     initial = inputs.get("initial") or LinearTransform.identity()
-    source, target = _cloud(moving.points), _cloud(fixed.points)
+    source, target = _cloud(fixed.points), _cloud(moving.points)
     kernel = _kernel(p)
     if p.estimation == "point_to_plane":
         target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(p.normal_radius_mm, 30))
@@ -45,7 +51,7 @@ def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
         source,
         target,
         p.max_correspondence_mm,
-        initial.matrix,
+        initial.inverse().matrix,
         estimation,
         reg.ICPConvergenceCriteria(
             relative_fitness=1e-9, relative_rmse=p.relative_rmse, max_iteration=p.max_iterations
@@ -53,11 +59,11 @@ def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
     )
     if len(result.correspondence_set) == 0:
         raise ValueError(
-            f"no point of the moving cloud came within max_correspondence_mm "
-            f"({p.max_correspondence_mm} mm) of the fixed cloud: give a starting pose "
+            f"no point of the fixed cloud came within max_correspondence_mm "
+            f"({p.max_correspondence_mm} mm) of the moving cloud: give a starting pose "
             "(--initial) or a larger max_correspondence_mm"
         )
-    transform = LinearTransform(np.asarray(result.transformation))
+    transform = LinearTransform(np.asarray(result.transformation)).inverse()
     moved = moving.copy()  # keeps labels and other point/field arrays
     moved.points = transform.apply(moving.points)
     return {

@@ -41,9 +41,9 @@ def test_matches_open3d_called_directly(icp):
     moving, fixed, _ = _pair(1)
     params = method.params(max_correspondence_mm=10.0, max_iterations=30)
     ours, _ = reg.run_method(method, {"moving": moving, "fixed": fixed}, params, "t")
-    r = o3d.pipelines.registration
-    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(moving.points))
-    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(fixed.points))
+    r = o3d.pipelines.registration  # the fixed cloud is fitted onto the moving one, inverted
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(fixed.points))
+    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(moving.points))
     theirs = r.registration_icp(
         src,
         dst,
@@ -52,7 +52,7 @@ def test_matches_open3d_called_directly(icp):
         r.TransformationEstimationPointToPoint(),
         r.ICPConvergenceCriteria(1e-9, 1e-7, 30),
     )
-    assert np.allclose(ours["transform"].matrix, theirs.transformation, atol=1e-9)
+    assert np.allclose(ours["transform"].matrix, np.linalg.inv(theirs.transformation), atol=1e-9)
 
 
 def test_point_to_plane_with_robust_kernel_and_initial_transform(icp):
@@ -64,6 +64,26 @@ def test_point_to_plane_with_robust_kernel_and_initial_transform(icp):
         method, {"moving": moving, "fixed": fixed, "initial": initial}, params, "t"
     )
     assert np.abs(out["transform"].matrix - truth).max() < 1e-2
+
+
+def test_template_parts_the_sweep_never_saw_do_not_pull_the_fit(icp):
+    """The template shows more than the sweep (a longer stretch, an extra level): started at
+    the truth, ICP must stay there, since every patient point has its partner."""
+    reg, method = icp
+    rng = np.random.default_rng(3)
+    template = rng.normal(size=(3000, 3)) * [40, 15, 60]
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = rotation(2, 1, -3), [3, 2, -1]
+    seen = template[template[:, 2] < 20]  # the sweep covered the lower two thirds only
+    fixed = pv.PolyData(LinearTransform(m).apply(seen))
+    out, _ = reg.run_method(
+        method,
+        {"moving": pv.PolyData(template), "fixed": fixed, "initial": LinearTransform(m)},
+        method.params(),
+        "t",
+    )
+    assert np.abs(out["transform"].matrix - m).max() < 1e-2
+    assert out["diagnostics"]["fitness"] == 1.0
 
 
 def test_tiny_clouds_are_refused_with_a_clear_error(icp):
