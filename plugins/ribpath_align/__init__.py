@@ -10,11 +10,11 @@ the plane's normal and move, nothing else. The eight signed maps between the two
 plane axes (which is cranio-caudal is ambiguous in a sweep's partial view) are the
 hypotheses. Each is refined by that planar ICP of the patient cloud onto the template (what a
 sweep saw is a part of the template, so every observed point has a partner, not the reverse),
-its pairs reaching 3, 1 and 0.5 ``gate_mm``, and scored by the fraction of moved template
-points with a partner within ``gate_mm``, less a penalty when labels both clouds carry
-(sternum, left, right) land away from their namesakes. The best is started again half a
-level off in the chest's plane, and the best of all wins; every registration method starts
-from it, so the patient may lie at any pose under the robot.
+its pairs reaching 3 ``gate_mm``, and scored by the fraction of moved template points with a
+partner within ``gate_mm``, less a penalty when labels both clouds carry (sternum, left,
+right) land away from their namesakes. The best is also started half a level off; the six
+best starts go on with pairs reaching 1 and 0.5 ``gate_mm``, and the best of those wins.
+Every registration method starts from it, so the patient may lie at any pose under the robot.
 
 This module declares the methods; their code loads from ``method.py`` when one runs.
 """
@@ -40,8 +40,8 @@ class AlignParams(Params):
         15.0,
         ge=0,
         le=100,
-        description="the best hypothesis is also started this far off in the chest's plane "
-        "(eight starts; 0: none), about half a cartilage level",
+        description="the best hypothesis is also started this far off, across the symmetry "
+        "plane and along the chest (eight starts; 0: none), about half a cartilage level",
     )
     max_points: int = Field(4000, ge=100, le=100_000, description="points per cloud used")
 

@@ -58,6 +58,10 @@ def _comparable(
     return pts[keep], sides[keep], centroids
 
 
+# starts refined past the coarse stage: the rest already score well below the best there
+REFINED = 6
+
+
 def _thin(points: np.ndarray, count: int) -> np.ndarray:
     step = max(1, len(points) // count)
     return points[::step]
@@ -136,13 +140,16 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     pa = np.array([ga[k] for k in shared]).reshape(-1, 3)
     pb = np.array([gb[k] for k in shared]).reshape(-1, 3)
 
-    def refine(hypothesis: tuple, start: np.ndarray) -> tuple[float, np.ndarray]:
+    def refine(
+        hypothesis: tuple, start: np.ndarray, gates: tuple[float, ...]
+    ) -> tuple[float, np.ndarray, np.ndarray]:
         """A hypothesis (the two clouds' frames and a map between them) refined by the planar
-        ICP of the patient's points onto the template from ``start``, and its score."""
+        ICP of the patient's points onto the template from ``start``, one stage per gate: its
+        score, the map and the fit reached (to go on from)."""
         wa, wb, frame = hypothesis
         a_own, b_own = _apply(np.linalg.inv(wa), a), _apply(np.linalg.inv(wb), b)
         fitted, fixed_own = start, _apply(frame, a_own)
-        for gate in (3 * p.gate_mm, p.gate_mm, p.gate_mm / 2):  # coarse to fine
+        for gate in gates:
             fitted = planar_icp(b_own, fixed_own, fitted, gate, p.icp_iterations)
         m = wb @ np.linalg.inv(fitted) @ frame @ np.linalg.inv(wa)
         moved = _apply(m, a)
@@ -150,32 +157,33 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
         if shared:  # labels must land on their namesakes: 10 mm apart costs 0.2
             gap = np.linalg.norm(_apply(m, pa) - pb, axis=1).mean()
             score -= gap / 50.0
-        return score, m
+        return score, m, fitted
 
     hypotheses = [
         (wa, wb, frame) for wa, _ in frames_a for wb, _ in frames_b for frame in _frame_maps()
     ]
-    fits = [refine(h, np.eye(4)) for h in hypotheses]
-    k = max(range(len(fits)), key=lambda i: fits[i][0])
-    best = fits[k]
-    # the winning orientation, shifted in the chest's plane: a cartilage cloud repeats every
-    # level, so ICP started half a level off can settle one level off
-    shifted = []
-    if p.shift_mm:
-        for du, dv in ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)):
-            start = np.eye(4)
-            start[:3, 3] = p.shift_mm * np.array([du, dv, 0.0])
-            shifted.append(refine(hypotheses[k], start))
-    runner_up = sorted(f[0] for f in fits)[-2]
-    best = max([best, *shifted], key=lambda f: f[0])
+    coarse, fine = (3 * p.gate_mm,), (p.gate_mm, p.gate_mm / 2)
+    # every start gets the coarse stage; only the most promising go on to the fine ones
+    rough = [(refine(h, np.eye(4), coarse), i) for i, h in enumerate(hypotheses)]
+    k = max(range(len(rough)), key=lambda i: rough[i][0][0])
+    # the best orientation also starts shifted, across the symmetry plane and along the widest
+    # spread within it (the frame's first two axes): a cartilage cloud repeats every level, so
+    # ICP started half a level off can settle one level off
+    shifts = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+    for du, dv in shifts if p.shift_mm else ():
+        start = np.eye(4)
+        start[:3, 3] = p.shift_mm * np.array([du, dv, 0.0])
+        rough.append((refine(hypotheses[k], start, coarse), k))
+    rough.sort(key=lambda r: -r[0][0])
+    fits = [(refine(hypotheses[i], fit[2], fine), i) for fit, i in rough[:REFINED]]
+    best, k = max(fits, key=lambda f: f[0][0])
     transform = LinearTransform(best[1])
     return {
         "transform": transform,
         "diagnostics": {
             "score": best[0],
-            "hypotheses": len(fits),
-            "shifted_starts": len(shifted),
-            "runner_up_margin": float(best[0] - runner_up),
+            "hypotheses": len(hypotheses),
+            "shifted_starts": len(rough) - len(hypotheses),
             "shared_labels": len(shared),
             "template_symmetry": frames_a[0][1],
             "patient_symmetry": frames_b[0][1],
