@@ -4,6 +4,8 @@
 
 Input: probreg's face-x -> face-y (23,728 corresponding points), ../shared/data/peers/.
 Prints wall time of each (median of repeats), their ratio, and the mean correspondence error.
+open3d is called as the plugin calls it: the fixed cloud fitted onto the moving one, the fit
+inverted (a sweep sees part of what the template shows).
 """
 
 from __future__ import annotations
@@ -40,8 +42,8 @@ def main() -> None:
         return out["moved"].points
 
     def peer() -> np.ndarray:
-        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x))
-        dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(y))
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(y))
+        dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x))
         res = r.registration_icp(
             src,
             dst,
@@ -50,7 +52,8 @@ def main() -> None:
             r.TransformationEstimationPointToPoint(),
             r.ICPConvergenceCriteria(1e-9, params.relative_rmse, params.max_iterations),
         )
-        return np.asarray(src.transform(res.transformation).points)
+        moving = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x))
+        return np.asarray(moving.transform(np.linalg.inv(res.transformation)).points)
 
     rows = {}
     for name, fn in (("ribpath registration.icp", ours), ("open3d registration_icp", peer)):
