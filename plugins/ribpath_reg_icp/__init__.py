@@ -14,7 +14,8 @@ from ribpath import Method, Params, hookimpl
 
 class IcpParams(Params):
     estimation: Literal["point_to_point", "point_to_plane"] = Field(
-        "point_to_point", description="error metric; point_to_plane estimates fixed-cloud normals"
+        "point_to_point",
+        description="error metric; point_to_plane estimates the moving (template) cloud's normals",
     )
     max_correspondence_mm: float = Field(
         15.0, gt=0, le=500, description="pairs farther apart than this are ignored (mm)"

@@ -28,8 +28,8 @@ def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
 
     ICP pairs each point of its source with the nearest of its target, so the source must be
     the cloud whose every point has a partner: a sweep sees only part of what the template's CT
-    shows (no first or sixth cartilage, a stretch of the sternum). The fixed cloud is therefore
-    fitted onto the moving one, and the fit inverted.
+    shows (not the first cartilage, the sixth only near the sternum, a stretch of the
+    sternum). The fixed cloud is therefore fitted onto the moving one, and the fit inverted.
     """
     moving, fixed = inputs["moving"], inputs["fixed"]
     if moving.n_points < 3 or fixed.n_points < 3:
