@@ -71,7 +71,7 @@ def test_icp_with_no_correspondence_fails_with_its_reason(registry):
     a = pv.PolyData(rng.normal(size=(100, 3)))
     b = pv.PolyData(rng.normal(size=(100, 3)) + 1000.0)
     method = registry.method("registration.icp")
-    with pytest.raises(MethodError, match="no point of the moving cloud came within"):
+    with pytest.raises(MethodError, match="no point of the fixed cloud came within"):
         registry.run_method(
             method, {"moving": a, "fixed": b}, registry.make_params(method, {}, "t"), "t"
         )
