@@ -5,6 +5,9 @@ flags set against the truth: the tool behind the held-out protocol (docs/benchma
         [--methods alignment-only,registration.dense-graph] [--set alignment.shift_mm=15] \
         [--partial 0.45] [--json out.json]
 
+A ``--set registration.PARAM=VALUE`` applies to every registration method listed, so list the
+methods that have that parameter.
+
 Templates and patients are prepared as ``ribpath benchmark`` prepares them (true masks) and
 kept under ``--cache`` (a cohort is prepared once, then every variant reads it). ``--partial F``
 keeps only the patient points on the sternal share F of each cartilage (and the sternum), as a
@@ -126,7 +129,9 @@ def run_pair(
     out["truth"] = truth_checks(template, patient, out["alignment"])
     for method in methods:
         run = Scene(list(scene))
-        chain = [s.model_copy(deep=True) for s in config.steps if s.stage in PAIR_STAGES[1:]]
+        swap = {} if method == ALIGNMENT_ONLY else {"registration": method}
+        steps = apply_overrides(load_pipeline(None), sets, swap).steps  # sets after the swap
+        chain = [s for s in steps if s.stage in PAIR_STAGES[1:]]
         if method == ALIGNMENT_ONLY:
             chain = chain[1:]
             aligned = run.get("alignment")
@@ -134,10 +139,6 @@ def run_pair(
             moved.points = aligned.data.apply(np.asarray(moved.points))
             run.add(Node("transform", "transform", aligned.data, "none", {}))
             run.add(Node("registered_points", "points", moved, "patient"))
-        else:
-            reg = next(s for s in chain if s.stage == "registration")
-            if reg.method != method:
-                reg.method, reg.params = method, {}
         Runner(registry, PipelineConfig(name="pair", steps=chain)).run(run)
         table = run.get("evaluation").data
         path = {w.id: w for w in run.get("patient_waypoints").data.waypoints}
