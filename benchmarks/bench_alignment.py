@@ -122,7 +122,8 @@ def run_pair(
 ) -> dict[str, Any]:
     """The alignment, then every method from it, transferred and scored."""
     scene = Scene([*template, *patient])
-    config = apply_overrides(load_pipeline(None), sets)
+    default = load_pipeline(None)
+    config = apply_overrides(default, sets)
     align = [s for s in config.steps if s.stage == "alignment"]
     record = Runner(registry, PipelineConfig(name="pair", steps=align)).run(scene)[0]
     out: dict[str, Any] = {"alignment": jsonable(record.diagnostics)}
@@ -130,7 +131,7 @@ def run_pair(
     for method in methods:
         run = Scene(list(scene))
         swap = {} if method == ALIGNMENT_ONLY else {"registration": method}
-        steps = apply_overrides(load_pipeline(None), sets, swap).steps  # sets after the swap
+        steps = apply_overrides(default, sets, swap).steps  # sets after the swap
         chain = [s for s in steps if s.stage in PAIR_STAGES[1:]]
         if method == ALIGNMENT_ONLY:
             chain = chain[1:]

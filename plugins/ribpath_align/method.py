@@ -58,7 +58,8 @@ def _comparable(
     return pts[keep], sides[keep], centroids
 
 
-# starts refined past the coarse stage: the rest already score well below the best there
+# starts refined past the coarse stage (on development cohort 4, three gave 5.43 mm where
+# refining every start gave 5.34; six give 5.34)
 REFINED = 6
 
 
