@@ -146,7 +146,12 @@ def run_pair(
         rows = []
         for r in table["waypoints"]:
             w = path[r["id"]]
-            rows.append({**r, "flags": w.attrs.get("flags", []), "attrs": _plain(w.attrs)})
+            pose = {
+                "position": w.position.tolist(),
+                "direction": None if w.direction is None else w.direction.tolist(),
+                "aperture": w.attrs.get("aperture"),
+            }
+            rows.append({**r, **pose, "flags": w.attrs.get("flags", []), "attrs": _plain(w.attrs)})
         out[method] = {"mean_mm": table["path_error_mm"]["mean"], "waypoints": rows}
     return out
 

@@ -66,7 +66,14 @@ class TransferParams(ProbeParams):
         3.0, gt=0, le=50, description="a moved point is observed when P_us is this near"
     )
     min_support: float = Field(
-        0.2, ge=0, le=1, description="share of each bounding cartilage's moved points observed"
+        0.4, ge=0, le=1, description="share of each bounding cartilage's moved points observed"
+    )
+    max_shadow: float = Field(
+        0.3,
+        ge=0,
+        le=1,
+        description="largest share of the aperture that may meet bone in P_us: below the "
+        "window's own 0.5, since the waypoint carries the registration's error",
     )
     margin_mm: float = Field(
         1.5,
