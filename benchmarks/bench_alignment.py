@@ -3,16 +3,17 @@ flags set against the truth: the tool behind the held-out protocol (docs/benchma
 
     python benchmarks/bench_alignment.py --seeds 3,4 --cache cohorts \
         [--methods alignment-only,registration.dense-graph] [--set alignment.shift_mm=15] \
-        [--partial 0.45] [--json out.json]
+        [--segmentation usseg.cusnet] [--partial 0.45] [--json out.json]
 
 A ``--set registration.PARAM=VALUE`` applies to every registration method listed, so list the
 methods that have that parameter.
 
-Templates and patients are prepared as ``ribpath benchmark`` prepares them (true masks) and
-kept under ``--cache`` (a cohort is prepared once, then every variant reads it). ``--partial F``
-keeps only the patient points on the sternal share F of each cartilage (and the sternum), as a
-sweep that saw only the medial part of each space: the fraction along a cartilage is the
-phantom's own (the ``fraction`` array of its true surface).
+Templates and patients are prepared as ``ribpath benchmark`` prepares them (``--segmentation``:
+the true masks unless told) and kept under ``--cache``, one folder ``seed-S`` per cohort laid out
+as a benchmark's ``prepared/`` (a cohort is prepared once, then every variant reads it).
+``--partial F`` keeps only the patient points on the sternal share F of each cartilage (and the
+sternum), as a sweep that saw only the medial part of each space: the fraction along a cartilage
+is the phantom's own (the ``fraction`` array of its true surface).
 """
 
 from __future__ import annotations
@@ -40,16 +41,20 @@ from ribpath_cohort.benchmark import (
 SEGMENTATION = "usseg.ground-truth"
 
 
-def prepared(cache: FsPath, seed: int, templates: int, patients: int) -> tuple[dict, dict]:
+def prepared(
+    cache: FsPath, seed: int, templates: int, patients: int, segmentation: str = SEGMENTATION
+) -> tuple[dict, dict]:
     """Template and patient scenes of cohort ``seed``, prepared once into ``cache``."""
-    c = Cohort.of(seed, templates, patients, methods=(), segmentations=(SEGMENTATION,))
+    c = Cohort.of(seed, templates, patients, methods=(), segmentations=(segmentation,))
     out_t, out_p = {}, {}
     for kind, seeds, make, out in (
         ("template", c.templates, lambda s: prepare_template(c, s), out_t),
-        ("patient", c.patients, lambda s: prepare_patient(c, s, SEGMENTATION), out_p),
+        ("patient", c.patients, lambda s: prepare_patient(c, s, segmentation), out_p),
     ):
         for s in seeds:
-            folder = cache / f"{kind}-{s}"
+            folder = cache / (
+                f"{kind}-{s}" if kind == "template" else f"patient-{s}-{segmentation}"
+            )
             if not (folder / "scene.json").is_file():
                 Scene(list(make(s)["nodes"])).save(folder, replace=True)
             out[s] = Scene.load(folder)
@@ -168,6 +173,7 @@ def main() -> None:
     ap.add_argument("--cache", default="cohorts", help="folder of prepared scenes")
     ap.add_argument("--methods", default=ALIGNMENT_ONLY)
     ap.add_argument("--set", action="append", default=[], metavar="STEP.PARAM=VALUE")
+    ap.add_argument("--segmentation", default=SEGMENTATION, help="us_segmentation method")
     ap.add_argument("--partial", type=float, help="sternal share of each cartilage seen")
     ap.add_argument("--json", help="write every pair's result here")
     a = ap.parse_args()
@@ -176,7 +182,7 @@ def main() -> None:
     results = []
     for seed in (int(s) for s in a.seeds.split(",")):
         templates, patients = prepared(
-            FsPath(a.cache) / f"seed-{seed}", seed, a.templates, a.patients
+            FsPath(a.cache) / f"seed-{seed}", seed, a.templates, a.patients, a.segmentation
         )
         for t, tp in templates.items():
             for p, pp in patients.items():
