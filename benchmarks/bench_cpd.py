@@ -9,6 +9,9 @@ The peers run with their default parameters on a common subsample of ``--points`
 full 23,728 points pycpd needs an M x N matrix per step, several GB, and hours); ribpath runs on
 the same subsample and on the full clouds. Error: mean distance of each moved point to its
 corresponding fixed point. ``--large`` also times ribpath at that many points per cloud.
+``--density 1500,4000,8000`` fits every point of subsamples of those sizes (no inner
+subsample), once with rows that correspond and once with rows that differ: how the row error
+depends on the density of the clouds rather than on the fit's own subsampling.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=1500)
     ap.add_argument("--large", type=int, default=30000)
+    ap.add_argument("--density", default="", help="comma-separated subsample sizes")
     args = ap.parse_args()
     x = np.loadtxt(PEERS / "probreg-face-x.txt")
     y = np.loadtxt(PEERS / "probreg-face-y.txt")
@@ -114,6 +118,27 @@ def main() -> None:
             f"ribpath at {args.large:,} <-> {args.large:,} points: {sec:.2f} s, "
             f"peak RSS {max(peak, before) / 1024:.0f} MiB"
         )
+    if args.density:
+        density_study(x, y, [int(v) for v in args.density.split(",")])
+
+
+def density_study(x: np.ndarray, y: np.ndarray, sizes: list[int]) -> None:
+    """Row error of a fit on every point of ``n``-row subsamples, rows corresponding or not;
+    the fitted field moves all rows of x."""
+    params = {k: getattr(CpdParams(), k) for k in CPD_ARGS}
+    print("| rows per cloud | rows correspond: subsample | all rows | rows differ: all rows | s |")
+    print("|---|---|---|---|---|")
+    for n in sizes:
+        rng = np.random.default_rng(0)
+        a, b = rng.choice(len(x), n, replace=False), rng.choice(len(x), n, replace=False)
+        t = time.perf_counter()
+        same = cpd_nonrigid(x[a], y[a], **{**params, "max_points": n})
+        other = cpd_nonrigid(x[a], y[b], **{**params, "max_points": n})
+        sec = time.perf_counter() - t
+        e_sub = np.linalg.norm(same(x[a]) - y[a], axis=1).mean()
+        e_all = np.linalg.norm(same(x) - y, axis=1).mean()
+        e_other = np.linalg.norm(other(x) - y, axis=1).mean()
+        print(f"| {n:,} | {e_sub:.3f} | {e_all:.3f} | {e_other:.3f} | {sec:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,13 @@ class CusNetParams(Params):
     weights: str = Field("", description="weights folder ('' = the shipped lite weights)")
     vae: bool = Field(True, description="snap implausible cartilage masks with the VAE")
     batch: int = Field(32, ge=1, le=512, description="frames per forward pass")
+    class_memory_mm: float = Field(
+        0.3,
+        ge=0,
+        le=100,
+        description="probe travel (mm) over which a frame's class evidence carries to its "
+        "neighbours along the tracked sweep (0: each frame classed alone)",
+    )
 
 
 class UNetParams(Params):

@@ -24,6 +24,7 @@ import torch.nn.functional as F
 
 from .data import BONE_VALUE, CARTILAGE, CLASSES, MASK_VALUES, to_input
 from .nets import Classifier, FineNet, MaskVAE, coarse_net, unet
+from .sequence import smooth_sweep
 from .shape import BAND_PX, Snapper, plausible, repair
 from .weights import SHIPPED, grid_spacing, load_config, load_part
 
@@ -119,18 +120,21 @@ class CusNet:
         keep: bool = False,
         fine_for_all: str | None = None,
         spacing: tuple[float, float] | None = None,
+        classes: np.ndarray | None = None,
     ) -> Segmentation:
         """Segment and classify frames (N, H, W) uint8.
 
         ``spacing`` (x, y mm per pixel) resamples frames of another size or probe to the
         networks' grid and maps the masks back (None: frames of the training probe, resized
         to the grid). ``keep`` also returns the coarse and pre-VAE fine masks;
-        ``fine_for_all`` names one fine network to run on every frame whatever its class."""
+        ``fine_for_all`` names one fine network to run on every frame whatever its class;
+        ``classes`` (N,) gives each frame's class instead of the classifier's argmax (its CAM
+        and fine network follow that class)."""
         n, h, w = images.shape
         cfg = self.cfg
         grid = Grid.of((h, w), spacing, (cfg.height, cfg.width), self.grid_spacing)
         masks = np.zeros((n, h, w), np.uint8)
-        classes = np.zeros(n, np.int64)
+        classes_out = np.zeros(n, np.int64)
         probs = np.zeros((n, len(CLASSES)), np.float32)
         coarse_all = np.zeros((n, h, w), bool) if keep else None
         fine_all = np.zeros((n, h, w), bool) if keep else None
@@ -151,7 +155,7 @@ class CusNet:
                 t = tick("coarse", t)
                 logits, feats = self.classifier(torch.cat([x, (c > 0).float()], 1))
                 logits = logits + self.log_prior
-                cls = logits.argmax(1)
+                cls = logits.argmax(1) if classes is None else torch.from_numpy(classes[part])
                 t = tick("classification", t)
                 cam = self.classifier.cam(feats, cls, grid.canvas)
                 t = tick("cam", t)
@@ -174,9 +178,39 @@ class CusNet:
                     t = tick("vae", t)
                 cls_np = cls.numpy()
                 masks[part] = binary * VALUE_OF_CLASS[cls_np][:, None, None]
-                classes[part] = cls_np
+                classes_out[part] = cls_np
                 probs[part] = torch.softmax(logits, 1).numpy()
-        return Segmentation(masks, classes, probs, coarse_all, fine_all, snapped, dict(sec))
+        return Segmentation(masks, classes_out, probs, coarse_all, fine_all, snapped, dict(sec))
+
+    def along_sweep(
+        self,
+        images: np.ndarray,
+        seg: Segmentation,
+        origins: np.ndarray,
+        memory_mm: float,
+        batch: int = 32,
+        vae: bool = True,
+    ) -> Segmentation:
+        """``seg`` of a tracked sweep with each frame's class decided along the probe's path
+        (``sequence.smooth_sweep``: ``origins`` (N, 3) mm, a frame's evidence carried about
+        ``memory_mm`` of travel); frames whose class changes are segmented again by that class's
+        CAM and fine network. ``probabilities`` become the posteriors."""
+        prior = np.exp(self.log_prior.numpy()) * np.ones(len(CLASSES))
+        post = smooth_sweep(seg.probabilities, prior / prior.sum(), origins, memory_mm)
+        classes = post.argmax(1)
+        changed = np.flatnonzero(classes != seg.classes)
+        masks, snapped = seg.masks.copy(), seg.snapped.copy()
+        seconds = dict(seg.seconds)
+        if len(changed):
+            again = self.segment(images[changed], batch, vae, classes=classes[changed])
+            masks[changed] = again.masks
+            if len(snapped):
+                snapped[changed] = again.snapped
+            for k, v in again.seconds.items():
+                seconds[k] = seconds.get(k, 0.0) + v
+        return Segmentation(
+            masks, classes, post.astype(np.float32), snapped=snapped, seconds=seconds
+        )
 
     def _shape(
         self, fine: torch.Tensor, binary: np.ndarray, is_cart: np.ndarray, h: int, w: int

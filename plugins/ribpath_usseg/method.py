@@ -77,12 +77,24 @@ def _frames(inputs: Mapping[str, Any]) -> np.ndarray:
     return frames
 
 
+def _face_centres(sweep: Sweep) -> np.ndarray:
+    """Where each frame's top centre (the transducer face's) lies in the reference frame (mm)."""
+    half = (sweep.frames.shape[2] - 1) * sweep.spacing[0] / 2
+    poses = sweep.image_to_reference
+    return poses[:, :3, 3] + half * poses[:, :3, 0]
+
+
 def run_cusnet(inputs: Mapping[str, Any], p: CusNetParams) -> dict[str, Any]:
     """Segment and classify every frame with CUS-Net."""
     from .cusnet import CusNet
 
     frames = _frames(inputs)
-    seg = CusNet(p.weights or None).segment(frames, p.batch, p.vae)
+    net = CusNet(p.weights or None)
+    seg = net.segment(frames, p.batch, p.vae)
+    if p.class_memory_mm > 0:
+        seg = net.along_sweep(
+            frames, seg, _face_centres(inputs["sweep"]), p.class_memory_mm, p.batch, p.vae
+        )
     n = max(len(frames), 1)
     return {
         "masks": _sweep_like(inputs["sweep"], seg.masks),
