@@ -3,7 +3,7 @@ flags set against the truth: the tool behind the held-out protocol (docs/benchma
 
     python benchmarks/bench_alignment.py --seeds 3,4 --cache cohorts \
         [--methods alignment-only,registration.dense-graph] [--set alignment.shift_mm=15] \
-        [--segmentation usseg.cusnet] [--partial 0.45] [--json out.json]
+        [--segmentation usseg.cusnet] [--pipeline FILE] [--partial 0.45] [--json out.json]
 
 A ``--set registration.PARAM=VALUE`` applies to every registration method listed, so list the
 methods that have that parameter.
@@ -13,7 +13,9 @@ the true masks unless told) and kept under ``--cache``, one folder ``seed-S`` pe
 as a benchmark's ``prepared/`` (a cohort is prepared once, then every variant reads it).
 ``--partial F`` keeps only the patient points on the sternal share F of each cartilage (and the
 sternum), as a sweep that saw only the medial part of each space: the fraction along a cartilage
-is the phantom's own (the ``fraction`` array of its true surface).
+is the phantom's own (the ``fraction`` array of its true surface). ``--pipeline FILE`` runs
+every step with that pipeline's parameters (e.g. the segmentation's); keep one ``--cache`` per
+pipeline, since prepared patients are not told apart by it.
 """
 
 from __future__ import annotations
@@ -42,10 +44,17 @@ SEGMENTATION = "usseg.ground-truth"
 
 
 def prepared(
-    cache: FsPath, seed: int, templates: int, patients: int, segmentation: str = SEGMENTATION
+    cache: FsPath,
+    seed: int,
+    templates: int,
+    patients: int,
+    segmentation: str = SEGMENTATION,
+    pipeline: str | None = None,
 ) -> tuple[dict, dict]:
     """Template and patient scenes of cohort ``seed``, prepared once into ``cache``."""
-    c = Cohort.of(seed, templates, patients, methods=(), segmentations=(segmentation,))
+    c = Cohort.of(
+        seed, templates, patients, methods=(), segmentations=(segmentation,), pipeline=pipeline
+    )
     out_t, out_p = {}, {}
     for kind, seeds, make, out in (
         ("template", c.templates, lambda s: prepare_template(c, s), out_t),
@@ -123,11 +132,16 @@ def truth_checks(template: Scene, patient: Scene, alignment: dict) -> dict[str, 
 
 
 def run_pair(
-    registry: Registry, template: Scene, patient: Scene, methods: list[str], sets: list[str]
+    registry: Registry,
+    template: Scene,
+    patient: Scene,
+    methods: list[str],
+    sets: list[str],
+    pipeline: str | None = None,
 ) -> dict[str, Any]:
     """The alignment, then every method from it, transferred and scored."""
     scene = Scene([*template, *patient])
-    default = load_pipeline(None)
+    default = load_pipeline(pipeline)
     config = apply_overrides(default, sets)
     align = [s for s in config.steps if s.stage == "alignment"]
     record = Runner(registry, PipelineConfig(name="pair", steps=align)).run(scene)[0]
@@ -174,6 +188,7 @@ def main() -> None:
     ap.add_argument("--methods", default=ALIGNMENT_ONLY)
     ap.add_argument("--set", action="append", default=[], metavar="STEP.PARAM=VALUE")
     ap.add_argument("--segmentation", default=SEGMENTATION, help="us_segmentation method")
+    ap.add_argument("--pipeline", help="pipeline TOML file (default: the shipped one)")
     ap.add_argument("--partial", type=float, help="sternal share of each cartilage seen")
     ap.add_argument("--json", help="write every pair's result here")
     a = ap.parse_args()
@@ -182,27 +197,37 @@ def main() -> None:
     results = []
     for seed in (int(s) for s in a.seeds.split(",")):
         templates, patients = prepared(
-            FsPath(a.cache) / f"seed-{seed}", seed, a.templates, a.patients, a.segmentation
+            FsPath(a.cache) / f"seed-{seed}",
+            seed,
+            a.templates,
+            a.patients,
+            a.segmentation,
+            a.pipeline,
         )
         for t, tp in templates.items():
             for p, pp in patients.items():
                 if a.partial is not None:
                     pp = Scene(list(pp))
                     crop_partial(pp, a.partial)
-                r = run_pair(registry, tp, pp, methods, a.set)
+                r = run_pair(registry, tp, pp, methods, a.set, a.pipeline)
                 results.append({"seed": seed, "template": t, "patient": p, **r})
                 line = "  ".join(f"{m} {r[m]['mean_mm']:6.2f}" for m in methods)
                 print(f"{seed} {t} {p}  {line}", flush=True)
-    print("\n| method | mean (mm) | pairs > 4 mm | max pair | truly off / flagged |")
-    print("|---|---|---|---|---|")
+    print(
+        "\n| method | mean (mm) | pairs > 4 mm | max pair | truly off / flagged "
+        "| truly in / flagged (false alarms) |"
+    )
+    print("|---|---|---|---|---|---|")
     for m in methods:
         means = np.array([r[m]["mean_mm"] for r in results])
         rows = [w for r in results for w in r[m]["waypoints"]]
         off = [w for w in rows if w.get("window") in ("outside", "unknown")]
         flagged = sum(w["safe"] is False for w in off)
+        good = [w for w in rows if w.get("window") == "in"]
+        alarms = sum(w["safe"] is False for w in good)
         print(
             f"| {m} | {means.mean():.2f} | {(means > 4).sum()} | {means.max():.2f} | "
-            f"{len(off)} / {flagged} |"
+            f"{len(off)} / {flagged} | {len(good)} / {alarms} |"
         )
     truth = [r["truth"] for r in results]
     best = np.mean([t["best_rigid_mm"] for t in truth])
