@@ -291,8 +291,6 @@ def _terminate(signum: int, frame: Any) -> NoReturn:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)  # like Ctrl-C: saves clean up, locks release
     try:
         flag = _plugins_flag(argv)
         if flag is not None:
@@ -307,6 +305,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         if getattr(args, "reads_data", True):
             toolkit_log.install()
+        # like Ctrl-C from here on: saves clean up, locks release. Not while the plugins import:
+        # an exception raised inside a C extension's import can crash the interpreter, and
+        # nothing is written before the command runs, so the default action (exit) is right
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, _terminate)
         return int(args.handler(args, registry) or 0)
     except RibpathError as exc:
         console.print(f"error: {exc}", markup=False, style="red", soft_wrap=True)

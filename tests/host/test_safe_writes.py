@@ -117,8 +117,12 @@ def test_sigterm_during_a_write_cleans_up(tmp_path) -> None:
     time.sleep(6)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
-    assert "interrupted" in err
+    # once the command runs it cleans up and says so; a machine slow enough to be still
+    # importing the plugins at 6 s gets the default exit, with nothing written yet
+    assert proc.returncode in (130, -signal.SIGTERM), err
+    if proc.returncode == 130:
+        assert "interrupted" in err
+    assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".p.")]
 
 
