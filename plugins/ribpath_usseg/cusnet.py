@@ -190,11 +190,13 @@ class CusNet:
         memory_mm: float,
         batch: int = 32,
         vae: bool = True,
+        spacing: tuple[float, float] | None = None,
     ) -> Segmentation:
         """``seg`` of a tracked sweep with each frame's class decided along the probe's path
         (``sequence.smooth_sweep``: ``origins`` (N, 3) mm, a frame's evidence carried about
         ``memory_mm`` of travel); frames whose class changes are segmented again by that class's
-        CAM and fine network. ``probabilities`` become the posteriors."""
+        CAM and fine network (``spacing`` as in :meth:`segment`). ``probabilities`` become the
+        posteriors."""
         prior = np.exp(self.log_prior.numpy()) * np.ones(len(CLASSES))
         post = smooth_sweep(seg.probabilities, prior / prior.sum(), origins, memory_mm)
         classes = post.argmax(1)
@@ -202,7 +204,9 @@ class CusNet:
         masks, snapped = seg.masks.copy(), seg.snapped.copy()
         seconds = dict(seg.seconds)
         if len(changed):
-            again = self.segment(images[changed], batch, vae, classes=classes[changed])
+            again = self.segment(
+                images[changed], batch, vae, spacing=spacing, classes=classes[changed]
+            )
             masks[changed] = again.masks
             if len(snapped):
                 snapped[changed] = again.snapped

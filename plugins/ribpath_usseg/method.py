@@ -77,6 +77,12 @@ def _frames(inputs: Mapping[str, Any]) -> np.ndarray:
     return frames
 
 
+def _spacing(sweep: Sweep) -> tuple[float, float]:
+    """The sweep's pixel spacing (x, y mm): frames of any probe are resampled to the networks'
+    grid and their masks mapped back (the training probe's frames are resized as they were)."""
+    return float(sweep.spacing[0]), float(sweep.spacing[1])
+
+
 def _face_centres(sweep: Sweep) -> np.ndarray:
     """Where each frame's top centre (the transducer face's) lies in the reference frame (mm)."""
     half = (sweep.frames.shape[2] - 1) * sweep.spacing[0] / 2
@@ -90,10 +96,12 @@ def run_cusnet(inputs: Mapping[str, Any], p: CusNetParams) -> dict[str, Any]:
 
     frames = _frames(inputs)
     net = CusNet(p.weights or None)
-    seg = net.segment(frames, p.batch, p.vae)
+    sweep = inputs["sweep"]
+    seg = net.segment(frames, p.batch, p.vae, spacing=_spacing(sweep))
     if p.class_memory_mm > 0:
+        centres = _face_centres(sweep)
         seg = net.along_sweep(
-            frames, seg, _face_centres(inputs["sweep"]), p.class_memory_mm, p.batch, p.vae
+            frames, seg, centres, p.class_memory_mm, p.batch, p.vae, spacing=_spacing(sweep)
         )
     n = max(len(frames), 1)
     return {
@@ -112,7 +120,9 @@ def run_unet(inputs: Mapping[str, Any], p: UNetParams) -> dict[str, Any]:
     from .cusnet import UNetBaseline
 
     frames = _frames(inputs)
-    seg = UNetBaseline(p.weights or None).segment(frames, p.batch, p.min_pixels)
+    seg = UNetBaseline(p.weights or None).segment(
+        frames, p.batch, p.min_pixels, spacing=_spacing(inputs["sweep"])
+    )
     return {
         "masks": _sweep_like(inputs["sweep"], seg.masks),
         "classes": classes_table(seg.classes),

@@ -173,3 +173,25 @@ def test_a_bad_weights_folder_is_named(tmp_path) -> None:
     (tmp_path / "coarse.safetensors").write_bytes(b"not tensors")
     with pytest.raises(DataError, match="coarse.safetensors: not a safetensors file"):
         CusNet(tmp_path)
+
+
+def test_a_sweep_of_another_probe_is_segmented_at_its_own_scale(unseen) -> None:
+    """The same frames inside a larger field of view (a probe imaging wider and deeper at the
+    same pixel spacing) give the same masks: the stage resamples by the sweep's spacing rather
+    than stretching every frame to the training probe's size."""
+    from ribpath.scene import Sweep
+
+    sweep, part = unseen["sweep"], slice(0, 48)
+    frames = sweep.frames[part]
+    n, h, w = frames.shape
+    wide = np.zeros((n, h + h // 2, w + w // 2), np.uint8)
+    wide[:, :h, w // 4 : w // 4 + w] = frames
+    poses, times = sweep.image_to_reference[part], sweep.timestamps[part]
+    params = CusNetParams(class_memory_mm=0)
+    a = run_cusnet({"sweep": Sweep(frames, poses, times, sweep.spacing)}, params)
+    b = run_cusnet({"sweep": Sweep(wide, poses, times, sweep.spacing)}, params)
+    assert b["masks"].frames.shape == wide.shape
+    mine = b["masks"].frames[:, :h, w // 4 : w // 4 + w] > 0
+    theirs = a["masks"].frames > 0
+    dice = 2 * (mine & theirs).sum() / max(mine.sum() + theirs.sum(), 1)
+    assert dice >= 0.85, dice
