@@ -197,8 +197,8 @@ class CusNet:
         ``memory_mm`` of travel); frames whose class changes are segmented again by that class's
         CAM and fine network (``spacing`` as in :meth:`segment`). ``probabilities`` become the
         posteriors."""
-        prior = np.exp(self.log_prior.numpy()) * np.ones(len(CLASSES))
-        post = smooth_sweep(seg.probabilities, prior / prior.sum(), origins, memory_mm)
+        prior = np.exp(self.log_prior.numpy()) * np.ones(len(CLASSES))  # uniform if none
+        post = smooth_sweep(seg.probabilities, prior, origins, memory_mm)
         classes = post.argmax(1)
         changed = np.flatnonzero(classes != seg.classes)
         masks, snapped = seg.masks.copy(), seg.snapped.copy()
@@ -207,9 +207,7 @@ class CusNet:
             again = self.segment(
                 images[changed], batch, vae, spacing=spacing, classes=classes[changed]
             )
-            masks[changed] = again.masks
-            if len(snapped):
-                snapped[changed] = again.snapped
+            masks[changed], snapped[changed] = again.masks, again.snapped
             for k, v in again.seconds.items():
                 seconds[k] = seconds.get(k, 0.0) + v
         return Segmentation(

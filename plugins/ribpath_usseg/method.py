@@ -96,13 +96,11 @@ def run_cusnet(inputs: Mapping[str, Any], p: CusNetParams) -> dict[str, Any]:
 
     frames = _frames(inputs)
     net = CusNet(p.weights or None)
-    sweep = inputs["sweep"]
-    seg = net.segment(frames, p.batch, p.vae, spacing=_spacing(sweep))
+    sweep, spacing = inputs["sweep"], _spacing(inputs["sweep"])
+    seg = net.segment(frames, p.batch, p.vae, spacing=spacing)
     if p.class_memory_mm > 0:
         centres = _face_centres(sweep)
-        seg = net.along_sweep(
-            frames, seg, centres, p.class_memory_mm, p.batch, p.vae, spacing=_spacing(sweep)
-        )
+        seg = net.along_sweep(frames, seg, centres, p.class_memory_mm, p.batch, p.vae, spacing)
     n = max(len(frames), 1)
     return {
         "masks": _sweep_like(inputs["sweep"], seg.masks),

@@ -73,7 +73,9 @@ def smooth_sweep(
 ) -> np.ndarray:
     """Posteriors (N, C) of every frame of a sweep from the classifier's prior-corrected
     ``probabilities`` (N, C), the class ``prior`` they include and each frame's image
-    ``origins`` (N, 3) in mm."""
+    ``origins`` (N, 3) in mm. Forward-backward is written out: for one five-state chain per
+    run of frames it is a few lines, and no dependency the project has provides it."""
+    prior = prior / prior.sum()
     likelihood = probabilities / prior  # undo the prior correction: a scaled likelihood
     out = np.empty_like(probabilities, dtype=float)
     for s in chains(origins):
