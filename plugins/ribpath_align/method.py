@@ -8,10 +8,10 @@ from typing import Any
 import numpy as np
 
 from ribpath.branches import SIDES
-from ribpath.geometry import check_cloud, nearest_distances, pca_frame
+from ribpath.geometry import check_cloud, pca_frame
 from ribpath.scene import LinearTransform, label_names
 from ribpath_align import AlignParams
-from ribpath_align.symmetry import mirror_plane, planar_icp, symmetry_frame
+from ribpath_align.symmetry import STERNUM, Partners, mirror_plane, planar_icp, symmetry_frame
 
 
 def _comparable(
@@ -24,7 +24,8 @@ def _comparable(
     principal axis) before it weighs on the PCA frame. Branch labels (L2..R5) also count
     towards their side (``left``/``right``), which is all a compounded cloud can name; branches
     numbered outside ``branches`` are left out, unless they are all the cloud has (a template
-    of the costal margin alone). Also each kept point's side: +1 left, -1 right, 0 unnamed.
+    of the costal margin alone). Also each kept point's part (+1 left, -1 right, ``STERNUM``,
+    0 unnamed), within which it seeks partners.
     """
     pts = np.asarray(poly.points, float)
     if "label" not in poly.point_data or "label_names" not in poly.field_data:
@@ -42,20 +43,20 @@ def _comparable(
         lo, hi = along[~sternum].min(), along[~sternum].max()
         keep &= ~sternum | ((along >= lo) & (along <= hi))
     groups: dict[str, np.ndarray] = {}
-    sides = np.zeros(len(pts), int)
+    parts = np.where(sternum, STERNUM, 0)
     for value, name in names.items():
         groups.setdefault(name, np.zeros(len(pts), bool))[labels == value] = True
         side = SIDES.get(name[:1]) if name[1:].isdigit() else None
         side = side or (name if name in ("left", "right") else None)
         if side:
             groups.setdefault(side, np.zeros(len(pts), bool))[labels == value] = True
-            sides[labels == value] = 1 if side == "left" else -1
+            parts[labels == value] = 1 if side == "left" else -1
     centroids = {
         name: np.median(pts[mask & keep], axis=0)
         for name, mask in groups.items()
         if (mask & keep).sum() >= 10
     }
-    return pts[keep], sides[keep], centroids
+    return pts[keep], parts[keep], centroids
 
 
 # starts refined past the coarse stage (on development cohort 4, three gave 5.43 mm where
@@ -103,6 +104,7 @@ def _own_frames(
     turns = np.radians(np.arange(0, 180, 30))
     guesses = [np.cos(t) * axes[0] + np.sin(t) * axes[1] for t in turns]
     guesses += [sense] if sense is not None else []
+    sides = np.where(sides == STERNUM, 0, sides)  # the sternum mirrors onto itself
     planes = sorted((mirror_plane(points, sides, g, gate) for g in guesses), key=lambda q: -q[2])
     if sense is not None:
         normal, offset, share = planes[0]
@@ -132,33 +134,29 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
     check_cloud(np.asarray(moving_poly.points, float), "moving", 10)
     check_cloud(np.asarray(fixed_poly.points, float), "fixed", 10)
-    moving, sides_a, ga = _comparable(moving_poly, p.branches)
-    fixed, sides_b, gb = _comparable(fixed_poly, p.branches)
+    moving, parts_a, ga = _comparable(moving_poly, p.branches)
+    fixed, parts_b, gb = _comparable(fixed_poly, p.branches)
     a, b = _thin(moving, p.max_points), _thin(fixed, p.max_points)
-    frames_a = _own_frames(a, _thin(sides_a, p.max_points), ga, p.gate_mm)
-    frames_b = _own_frames(b, _thin(sides_b, p.max_points), gb, p.gate_mm)
-    shared = sorted(set(ga) & set(gb))
-    pa = np.array([ga[k] for k in shared]).reshape(-1, 3)
-    pb = np.array([gb[k] for k in shared]).reshape(-1, 3)
+    parts_a, parts_b = _thin(parts_a, p.max_points), _thin(parts_b, p.max_points)
+    frames_a = _own_frames(a, parts_a, ga, p.gate_mm)
+    frames_b = _own_frames(b, parts_b, gb, p.gate_mm)
+    partners = Partners(b, parts_b)
 
     def refine(
         hypothesis: tuple, start: np.ndarray, gates: tuple[float, ...]
     ) -> tuple[float, np.ndarray, np.ndarray]:
         """A hypothesis (the two clouds' frames and a map between them) refined by the planar
-        ICP of the patient's points onto the template from ``start``, one stage per gate: its
-        score, the map and the fit reached (to go on from)."""
+        ICP of the patient's points onto the template from ``start``, one stage per gate, each
+        point paired within its part: its score (the share of moved template points with a
+        partner of their part within ``gate_mm``), the map and the fit reached (to go on
+        from)."""
         wa, wb, frame = hypothesis
         a_own, b_own = _apply(np.linalg.inv(wa), a), _apply(np.linalg.inv(wb), b)
         fitted, fixed_own = start, _apply(frame, a_own)
         for gate in gates:
-            fitted = planar_icp(b_own, fixed_own, fitted, gate, p.icp_iterations)
+            fitted = planar_icp(b_own, fixed_own, fitted, gate, p.icp_iterations, parts_b, parts_a)
         m = wb @ np.linalg.inv(fitted) @ frame @ np.linalg.inv(wa)
-        moved = _apply(m, a)
-        score = float((nearest_distances(moved, b) < p.gate_mm).mean())
-        if shared:  # labels must land on their namesakes: 10 mm apart costs 0.2
-            gap = np.linalg.norm(_apply(m, pa) - pb, axis=1).mean()
-            score -= gap / 50.0
-        return score, m, fitted
+        return partners.share(_apply(m, a), parts_a, p.gate_mm), m, fitted
 
     hypotheses = [
         (wa, wb, frame) for wa, _ in frames_a for wb, _ in frames_b for frame in _frame_maps()
@@ -185,7 +183,6 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
             "score": best[0],
             "hypotheses": len(hypotheses),
             "shifted_starts": len(rough) - len(hypotheses),
-            "shared_labels": len(shared),
             "template_symmetry": frames_a[0][1],
             "patient_symmetry": frames_b[0][1],
             # the planes of the winning hypothesis: unit normal and offset (n . x = d, mm)

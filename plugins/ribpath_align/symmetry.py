@@ -22,6 +22,42 @@ from ribpath.geometry import kabsch
 # an ICP's motion is fixed by a few hundred well-spread pairs: every k-th point of a larger
 # cloud gives the same fit, at a fraction of the time
 FIT_POINTS = 1500
+STERNUM = 2  # a point's part: +1 left, -1 right, 2 sternum, 0 unnamed
+
+
+class Partners:
+    """Nearest partners among a cloud's points under their parts: a point named left, right
+    or sternum pairs only with a point of that part or an unnamed one; an unnamed point, or
+    one of a part the cloud lacks, pairs with any."""
+
+    def __init__(self, points: np.ndarray, parts: np.ndarray | None = None) -> None:
+        self.points = np.asarray(points, float)
+        parts = np.zeros(len(self.points), int) if parts is None else np.asarray(parts)
+        self.trees = {0: (cKDTree(self.points), np.arange(len(self.points)))}
+        for k in (1, -1, STERNUM):
+            if (parts == k).any():
+                index = np.flatnonzero((parts == k) | (parts == 0))
+                self.trees[k] = (cKDTree(self.points[index]), index)
+
+    def query(
+        self, points: np.ndarray, parts: np.ndarray | None, gate: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Each point's distance to its partner (inf beyond ``gate``) and the partner's index
+        (valid where the distance is finite)."""
+        parts = np.zeros(len(points), int) if parts is None else np.asarray(parts)
+        dist, idx = np.full(len(points), np.inf), np.zeros(len(points), int)
+        for k in np.unique(parts):
+            sel = parts == k
+            tree, index = self.trees.get(int(k), self.trees[0])
+            d, i = tree.query(points[sel], distance_upper_bound=gate)
+            ok = np.isfinite(d)
+            dist[np.flatnonzero(sel)[ok]] = d[ok]
+            idx[np.flatnonzero(sel)[ok]] = index[i[ok]]
+        return dist, idx
+
+    def share(self, points: np.ndarray, parts: np.ndarray | None, gate: float) -> float:
+        """The fraction of ``points`` with a partner within ``gate``."""
+        return float(np.isfinite(self.query(points, parts, gate)[0]).mean())
 
 
 def reflection(normal: np.ndarray, offset: float) -> np.ndarray:
@@ -121,17 +157,25 @@ def planar_fit(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def planar_icp(
-    moving: np.ndarray, fixed: np.ndarray, start: np.ndarray, max_mm: float, iterations: int
+    moving: np.ndarray,
+    fixed: np.ndarray,
+    start: np.ndarray,
+    max_mm: float,
+    iterations: int,
+    moving_parts: np.ndarray | None = None,
+    fixed_parts: np.ndarray | None = None,
 ) -> np.ndarray:
     """ICP restricted to ``planar_fit``'s motions: ``moving`` (at most ``FIT_POINTS`` of its
     points, evenly picked, each finding a partner of ``fixed`` within ``max_mm``) from
     ``start``, until a step moves less than a micrometre; the 4 x 4 map of ``moving``."""
-    tree = cKDTree(fixed)
-    moving = moving[:: max(1, len(moving) // FIT_POINTS)]
+    partners = Partners(fixed, fixed_parts)
+    every = max(1, len(moving) // FIT_POINTS)
+    moving = moving[::every]
+    parts = None if moving_parts is None else np.asarray(moving_parts)[::every]
     m = start.copy()
     for _ in range(iterations):
         moved = moving @ m[:3, :3].T + m[:3, 3]
-        dist, idx = tree.query(moved, distance_upper_bound=max_mm)
+        dist, idx = partners.query(moved, parts, max_mm)
         ok = np.isfinite(dist)
         if ok.sum() < 3:
             break

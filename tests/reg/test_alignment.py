@@ -89,3 +89,24 @@ def test_a_template_of_the_costal_margin_alone_is_aligned_on_the_branches_it_has
     fixed = labelled_points(moved, labels, {1: "right", 2: "left"})
     t = _align(registry, moving, fixed)["transform"]
     assert np.abs(t.apply(pts) - moved).max() < 0.5
+
+
+def test_a_sweep_whose_coverage_shifts_its_centroids_is_not_aligned_a_level_off(registry):
+    """A sweep's lines beside the sternum also cross the ends of cartilages 1 and 6, and its
+    lateral lines see cartilage 5 far longer than 2, so its left, right and sternum centroids
+    sit up to a cartilage level from the template's. Nothing may pull the template that way.
+
+    The clouds are a phantom pair's (cohort 30: template 3002's CT cloud, every third point;
+    patient 3052's P_us from the true masks, every second point); ``truth.json`` is the rigid
+    fit of the two true cartilage surfaces. A fit a level off lies about 25 mm from it."""
+    import json
+    from pathlib import Path
+
+    data = Path(__file__).parent / "data" / "level-slide"
+    moving = pv.read(data / "template_points.vtp")
+    fixed = pv.read(data / "patient_points.vtp")
+    truth = np.array(json.loads((data / "truth.json").read_text())["template_to_patient"])
+    t = _align(registry, moving, fixed)["transform"]
+    pts = np.asarray(moving.points)
+    off = np.linalg.norm(t.apply(pts) - (pts @ truth[:3, :3].T + truth[:3, 3]), axis=1)
+    assert off.mean() < 8.0, off.mean()

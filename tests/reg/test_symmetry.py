@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import label_names
-from ribpath_align.symmetry import mirror_plane, planar_fit, planar_icp
+from ribpath_align.symmetry import STERNUM, Partners, mirror_plane, planar_fit, planar_icp
 from tests.conftest import rotation
 
 
@@ -80,3 +80,16 @@ def test_the_planar_fit_and_its_icp_recover_a_turn_about_the_first_axis_and_a_sh
     start = np.eye(4)
     start[:3, 3] = [0, 2.0, -2.0]
     assert np.abs(planar_icp(a, b, start, 20.0, 50) - m).max() < 1e-3
+
+
+def test_a_named_point_pairs_only_within_its_part_and_an_unnamed_one_with_any():
+    cloud = np.array([[0.0, 0, 0], [10.0, 0, 0], [20.0, 0, 0]])
+    partners = Partners(cloud, np.array([1, -1, STERNUM]))
+    probe = np.array([[9.0, 0, 0], [9.0, 0, 0], [9.0, 0, 0], [9.0, 0, 0]])
+    dist, idx = partners.query(probe, np.array([1, -1, STERNUM, 0]), 15.0)
+    assert idx.tolist() == [0, 1, 2, 1] and np.allclose(dist, [9, 1, 11, 1])
+    # beyond the gate: no partner, however near a point of another part lies
+    assert partners.share(probe[:1], np.array([1]), 5.0) == 0.0
+    # a part the cloud does not name pairs freely (a cloud without a sternum)
+    plain = Partners(cloud[:2], np.array([1, -1]))
+    assert plain.query(probe[:1], np.array([STERNUM]), 15.0)[1].tolist() == [1]
