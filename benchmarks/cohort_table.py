@@ -1,0 +1,52 @@
+"""A cohort's JSON (``ribpath benchmark ... --json cohort.json``) as the Markdown table of
+docs/benchmarks.md: one row per method and mask kind, best mean first.
+
+    python benchmarks/cohort_table.py cohort.json
+
+"pairs > 4 mm" counts pairs whose mean is above 4 mm; "false alarms" counts truly-in
+waypoints flagged unsafe, of the "truly in" printed under the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+MASKS = {"usseg.ground-truth": "true", "usseg.cusnet": "CUS-Net"}
+
+
+def rows(cohort: dict) -> list[str]:
+    """The table's lines, header first, then what each row's false alarms are out of."""
+    out = [
+        "| method | masks | mean (mm) | SD | max | pairs > 4 mm | in window "
+        "| truly outside / flagged | unknown / flagged | false alarms |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    truly_in = []
+    for r in sorted(cohort["methods"].values(), key=lambda r: r["mean_mm"]):
+        name = "alignment only" if r["method"] == "alignment-only" else f"`{r['method']}`"
+        masks = MASKS.get(r["segmentation"], r["segmentation"])
+        pairs = r["pairs"]
+        over = sum(p["mean_mm"] > 4 for p in pairs)
+        alarms = sum(p["false_alarms"] for p in pairs)
+        waypoints = sum(len(p["per_waypoint_mm"]) for p in pairs)
+        inside = waypoints - r["outside_window"] - r["unknown_window"]
+        truly_in.append(f"{name} ({masks}): {alarms} of {inside} truly in")
+        out.append(
+            f"| {name} | {masks} | {r['mean_mm']:.2f} | {r['sd_mm']:.2f} | {r['max_mm']:.2f} "
+            f"| {over} / {len(pairs)} | {100 * r['in_window_rate']:.1f}% "
+            f"| {r['outside_window']} / {r['outside_flagged']} "
+            f"| {r['unknown_window']} / {r['unknown_flagged']} | {alarms} |"
+        )
+    return [*out, "", *truly_in]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("cohort", type=Path, help="the JSON of ribpath benchmark --json")
+    print("\n".join(rows(json.loads(ap.parse_args().cohort.read_text()))))
+
+
+if __name__ == "__main__":
+    main()
