@@ -34,6 +34,9 @@ def nicp(moving: np.ndarray, fixed: np.ndarray, p: NicpParams) -> tuple[np.ndarr
     return nodes * scale + centre, moved * scale + centre
 
 
+HOLD = 1e-6  # weight of the pull to the current transforms (coordinates scaled to unit RMS)
+
+
 def _nicp(moving: np.ndarray, fixed: np.ndarray, p: NicpParams, gate: float):
     nodes = moving[_subsample(moving, p.max_points)]
     n = len(nodes)
@@ -68,8 +71,11 @@ def _nicp(moving: np.ndarray, fixed: np.ndarray, p: NicpParams, gate: float):
             wd = sp.diags(w) @ data_d
             a = sp.vstack([alpha * smooth, wd]).tocsc()
             b = np.vstack([np.zeros((4 * e, 3)), w[:, None] * fixed[idx]])
-            x = spsolve((a.T @ a).tocsc(), a.T @ b)
-            x = np.asarray(x).reshape(4 * n, 3)
+            # a faint pull towards the current transforms: a graph component with no
+            # partner within the gate (a part the sweep never saw) has no data term, and
+            # without it the system is singular; with it that part keeps its place
+            lhs = (a.T @ a + HOLD * sp.identity(4 * n)).tocsc()
+            x = np.asarray(spsolve(lhs, a.T @ b + HOLD * x)).reshape(4 * n, 3)
     return nodes, data_d @ x
 
 

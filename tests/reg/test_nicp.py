@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import pyvista as pv
+from scipy.spatial import cKDTree
 
 from ribpath.errors import MethodError
 from ribpath.registry import Registry
@@ -61,3 +62,17 @@ def test_gating_ignores_far_outliers(registry):
 def test_tiny_clouds_are_refused(registry):
     with pytest.raises(MethodError, match="at least 10"):
         _run(registry, np.zeros((4, 3)), _sheet(100, 0))
+
+
+def test_a_part_with_no_partner_within_the_gate_keeps_its_place(registry):
+    """A template part the sweep never saw (here a second sheet 150 mm away, its own component
+    of the node graph) has no data term: it stays where it is instead of making the system
+    singular."""
+    near = _sheet(1200, 6)
+    far = _sheet(400, 7) + np.array([0.0, 150.0, 0.0])
+    fixed = _sheet(3000, 8) + np.array([0.0, 1.0, 0.0])
+    out = _run(registry, np.concatenate([near, far]), fixed)
+    moved = np.asarray(out["moved"].points)
+    assert np.isfinite(moved).all()
+    assert np.abs(moved[len(near) :] - far).max() < 1e-3
+    assert cKDTree(fixed).query(moved[: len(near)])[0].mean() < 0.5
