@@ -41,7 +41,11 @@ def make_sweep(n: int = 5, seed: int = 0) -> Sweep:
         poses[i, :3, :3] = rotation(90, 0, 10 * i)
         poses[i, :3, 3] = [i * 1.5, 20.0, 30.0]
     frames = rng.integers(0, 255, size=(n, 24, 32), dtype=np.uint8)
-    return Sweep(frames, poses, np.arange(n) / 30.0, (0.12, 0.15), {"ImageToProbe": "1 0 0 0"})
+    spaces = tuple("2-3" if i < n // 2 else "" for i in range(n))  # a lateral line, then not
+    meta = {"ImageToProbe": "1 0 0 0"}
+    return Sweep(
+        frames, poses, np.arange(n) / 30.0, (0.12, 0.15), meta, {"IntercostalSpace": spaces}
+    )
 
 
 def make_scene(seed: int = 0) -> Scene:

@@ -1,7 +1,8 @@
 """Which points of an observed cartilage cloud (P_us) lie on which branch of an aligned,
 labelled template (P_ct): the pairing the graph registrations share.
 
-P_us knows only left, right (and the compounded sternum); the template knows every branch.
+P_us knows left, right (and the compounded sternum), and each point's branch where the sweep
+named the spaces its lines followed; the template knows every branch.
 Each side of P_us is first fitted to that side of the aligned template by a rigid ICP (open3d)
 whose pairs reach at most a few millimetres: the coarse alignment is one rigid motion for the
 whole chest, so one side can sit several millimetres off, enough to hand the sternal end of
@@ -11,7 +12,8 @@ Then each side is split into connected pieces (DBSCAN); a piece goes to the alig
 branch its points lie nearest to, or, when partial volume or noise fused it across two
 branches (a third or more of its points nearer another), is split between them by nearest
 branch. Deciding per piece rather than per point keeps a coarse alignment's few millimetres
-from handing the edge of one cartilage to its neighbour.
+from handing the edge of one cartilage to its neighbour. A point that names its branch goes to
+that branch whenever it lies near it.
 """
 
 from __future__ import annotations
@@ -170,5 +172,30 @@ def observed_branches(
         )
         parts = pieces(points[on_side], p.branch_eps_mm, p.min_branch_points)
         found = match(mine, parts, near, p.match_mm)
+        found = _named(found, mine, near, [names.get(v, "") for v in labels[on_side]], p.match_mm)
         out.update({n: on_side[i] for n, i in found.items()})
     return out
+
+
+def _named(
+    found: dict[str, np.ndarray],
+    template: dict[str, np.ndarray],
+    points: np.ndarray,
+    own: list[str],
+    gate_mm: float,
+) -> dict[str, np.ndarray]:
+    """``found`` with every point that names a template branch (``own``: each point's label)
+    on that branch instead, if it lies within ``gate_mm`` of it, and on none otherwise: the
+    sweep's record of its lines' spaces outranks nearness."""
+    from scipy.spatial import cKDTree
+
+    own_arr = np.asarray(own)
+    named = np.isin(own_arr, list(template))
+    if not named.any():
+        return found
+    out = {n: i[~named[i]] for n, i in found.items()}
+    for name in np.unique(own_arr[named]):
+        idx = np.flatnonzero(own_arr == name)
+        near = cKDTree(template[name]).query(points[idx], distance_upper_bound=gate_mm)[0]
+        out[name] = np.union1d(out.get(name, np.array([], int)), idx[np.isfinite(near)])
+    return {n: i for n, i in out.items() if len(i)}

@@ -24,7 +24,7 @@ import numpy as np
 
 from ribpath.errors import SceneError
 from ribpath.scene import Sweep
-from ribpath.scene.storage import POSE_SPACE, STANDARD_KEYS, metafile_header
+from ribpath.scene.storage import POSE_SPACE, STANDARD_KEYS, frame_fields, metafile_header
 
 TRANSFORM = re.compile(r"^Seq_Frame(\d+)_(\w+?)To(\w+?)Transform$")
 RIGID_TOL = 1e-3  # tracker poses: |R R^T - I| and |det R - 1| at most this
@@ -42,6 +42,7 @@ class Recording:
     reference: str
     skipped: dict[str, int] = field(default_factory=dict)
     meta: dict[str, str] = field(default_factory=dict)
+    frame_fields: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     def to_sweep(self) -> Sweep:
         """The recording as a ribpath ``Sweep``: rigid poses and a pixel spacing. The image
@@ -66,7 +67,7 @@ class Recording:
             "ribpath_ShearErrorMm": f"{err:.3f}",
             "ribpath_Reference": self.reference,
         }
-        return Sweep(self.frames, poses, self.timestamps, (sx, sy), meta)
+        return Sweep(self.frames, poses, self.timestamps, (sx, sy), meta, self.frame_fields)
 
 
 # ---------------------------------------------------------------- files
@@ -299,7 +300,10 @@ def read_recording(
         for k, v in header.items()
         if not k.startswith("Seq_Frame") and k not in STANDARD_KEYS | {"CompressedDataSize"}
     }
-    return Recording(frames[keep], np.array(affines), np.array(stamps), reference, skipped, meta)
+    fields = {k: tuple(v[i] for i in keep) for k, v in frame_fields(header, n).items()}
+    return Recording(
+        frames[keep], np.array(affines), np.array(stamps), reference, skipped, meta, fields
+    )
 
 
 def is_plus_file(path: FsPath) -> bool:

@@ -11,8 +11,10 @@ plane axes (which is cranio-caudal is ambiguous in a sweep's partial view) are t
 hypotheses. Each is refined by that planar ICP of the patient cloud onto the template (what a
 sweep saw is a part of the template, so every observed point has a partner, not the reverse),
 its pairs reaching 3 ``gate_mm``, and scored by the fraction of moved template points with a
-partner within ``gate_mm``. A point that names its part (left, right, sternum) pairs only
-within that part, in the fit and in the score; no centroid decides, since a sweep's coverage
+partner within ``gate_mm``. A point that names its part (left, right, sternum, or a side's
+cartilage level: a template's branches, and P_us where the sweep named the spaces its lines
+followed) pairs only within that part, in the fit and in the score, so a fit a level off finds
+no partners; no centroid decides, since a sweep's coverage
 (how much of cartilages 1 and 6 it crossed, how long its lines ran) moves a part's centroid by
 up to a cartilage level. The best is also started half a level off; the six best starts go
 on with pairs reaching 1 and 0.5 ``gate_mm``, and the best of those wins.

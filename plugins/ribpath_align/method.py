@@ -11,7 +11,15 @@ from ribpath.branches import SIDES
 from ribpath.geometry import check_cloud, pca_frame
 from ribpath.scene import LinearTransform, label_names
 from ribpath_align import AlignParams
-from ribpath_align.symmetry import STERNUM, Partners, mirror_plane, planar_icp, symmetry_frame
+from ribpath_align.symmetry import (
+    STERNUM,
+    Partners,
+    mirror_plane,
+    part_code,
+    planar_icp,
+    side_of,
+    symmetry_frame,
+)
 
 
 def _comparable(
@@ -25,7 +33,8 @@ def _comparable(
     towards their side (``left``/``right``), which is all a compounded cloud can name; branches
     numbered outside ``branches`` are left out, unless they are all the cloud has (a template
     of the costal margin alone). Also each kept point's part (+1 left, -1 right, ``STERNUM``,
-    0 unnamed), within which it seeks partners.
+    0 unnamed; a side's cartilage level where the name tells it: ``part_code``), within which
+    it seeks partners.
     """
     pts = np.asarray(poly.points, float)
     if "label" not in poly.point_data or "label_names" not in poly.field_data:
@@ -50,7 +59,8 @@ def _comparable(
         side = side or (name if name in ("left", "right") else None)
         if side:
             groups.setdefault(side, np.zeros(len(pts), bool))[labels == value] = True
-            parts[labels == value] = 1 if side == "left" else -1
+            level = int(name[1:]) if name[1:].isdigit() else 0
+            parts[labels == value] = part_code(1 if side == "left" else -1, level)
     centroids = {
         name: np.median(pts[mask & keep], axis=0)
         for name, mask in groups.items()
@@ -104,7 +114,7 @@ def _own_frames(
     turns = np.radians(np.arange(0, 180, 30))
     guesses = [np.cos(t) * axes[0] + np.sin(t) * axes[1] for t in turns]
     guesses += [sense] if sense is not None else []
-    sides = np.where(sides == STERNUM, 0, sides)  # the sternum mirrors onto itself
+    sides = side_of(sides)  # the sternum mirrors onto itself
     planes = sorted((mirror_plane(points, sides, g, gate) for g in guesses), key=lambda q: -q[2])
     if sense is not None:
         normal, offset, share = planes[0]

@@ -22,22 +22,51 @@ from ribpath.geometry import kabsch
 # an ICP's motion is fixed by a few hundred well-spread pairs: every k-th point of a larger
 # cloud gives the same fit, at a fraction of the time
 FIT_POINTS = 1500
-STERNUM = 2  # a point's part: +1 left, -1 right, 2 sternum, 0 unnamed
+STERNUM = 2  # a point's part: +1 left, -1 right, 2 sternum, 0 unnamed, +-(LEVEL + k) a side's k
+LEVEL = 100
+
+
+def part_code(side: int, level: int = 0) -> int:
+    """The part of a point on ``side`` (+1 left, -1 right) at cartilage ``level`` (0: unknown)."""
+    return side * (LEVEL + level) if level else side
+
+
+def side_of(parts: np.ndarray) -> np.ndarray:
+    """+1 left, -1 right, 0 for the sternum and unnamed points."""
+    parts = np.asarray(parts)
+    return np.where((np.abs(parts) == 1) | (np.abs(parts) >= LEVEL), np.sign(parts), 0)
+
+
+def compatible(part: int, parts: np.ndarray) -> np.ndarray:
+    """Which of ``parts`` a point of ``part`` may pair with: its own part and unnamed points;
+    a side's points of unknown level with any of that side's and the reverse. A part the
+    other cloud holds nothing of (no point of that side, or no sternum) pairs with any."""
+    parts = np.asarray(parts)
+    if part == 0:
+        return np.ones(len(parts), bool)
+    ok = (parts == 0) | (parts == part)
+    if part == STERNUM:
+        return ok if (parts == part).any() else np.ones(len(parts), bool)
+    side, sides = int(np.sign(part)), side_of(parts)
+    if not (sides == side).any():
+        return np.ones(len(parts), bool)
+    return ok | (sides == side) if abs(part) == 1 else ok | (parts == side)
 
 
 class Partners:
-    """Nearest partners among a cloud's points under their parts: a point named left, right
-    or sternum pairs only with a point of that part or an unnamed one; an unnamed point, or
-    one of a part the cloud lacks, pairs with any."""
+    """Nearest partners among a cloud's points under their parts (``compatible``): a point
+    named left, right, sternum or a side's cartilage level pairs only with points it may."""
 
     def __init__(self, points: np.ndarray, parts: np.ndarray | None = None) -> None:
         self.points = np.asarray(points, float)
-        parts = np.zeros(len(self.points), int) if parts is None else np.asarray(parts)
-        self.trees = {0: (cKDTree(self.points), np.arange(len(self.points)))}
-        for k in (1, -1, STERNUM):
-            if (parts == k).any():
-                index = np.flatnonzero((parts == k) | (parts == 0))
-                self.trees[k] = (cKDTree(self.points[index]), index)
+        self.parts = np.zeros(len(self.points), int) if parts is None else np.asarray(parts)
+        self.trees: dict[int, tuple[cKDTree, np.ndarray]] = {}
+
+    def _tree(self, part: int) -> tuple[cKDTree, np.ndarray]:
+        if part not in self.trees:
+            index = np.flatnonzero(compatible(part, self.parts))
+            self.trees[part] = (cKDTree(self.points[index]), index)
+        return self.trees[part]
 
     def query(
         self, points: np.ndarray, parts: np.ndarray | None, gate: float
@@ -48,7 +77,9 @@ class Partners:
         dist, idx = np.full(len(points), np.inf), np.zeros(len(points), int)
         for k in np.unique(parts):
             sel = parts == k
-            tree, index = self.trees.get(int(k), self.trees[0])
+            tree, index = self._tree(int(k))
+            if not len(index):
+                continue
             d, i = tree.query(points[sel], distance_upper_bound=gate)
             ok = np.isfinite(d)
             dist[np.flatnonzero(sel)[ok]] = d[ok]

@@ -3,11 +3,14 @@
 The cartilage channel's iso-surface at one half (sub-voxel), where the cartilage frames saw
 both sides of it, is Poisson-disk sampled; DBSCAN drops outlier clusters; the cloud is split
 into the patient's left and right groups, and the "fake sternum" (a rectangle joining the
-innermost cartilage ends of both groups) is added with label ``sternum``.
+innermost cartilage ends of both groups) is added with label ``sternum``. Points whose
+cartilage level the sweep tells (``levels.py``) are named by side and level (``L3``), as a
+template's branches are; the rest by side alone.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,11 +23,14 @@ from ribpath import DataError
 from ribpath.geometry import pca_frame
 from ribpath.scene import labelled_points
 
+from .levels import by_piece
 from .reconstruct import Volume
 
 LEFT, RIGHT, STERNUM = 1, 2, 3
 FACING_COS = 0.5  # surface normals within 60 degrees of the probe direction face the probe
 NAMES = {LEFT: "left", RIGHT: "right", STERNUM: "sternum"}
+LEVELLED = {LEFT: (10, "L"), RIGHT: (30, "R")}  # label of a side's level k: base + k
+PIECE_MM = 3.0  # points this close belong to one connected piece of cartilage
 
 
 @dataclass
@@ -36,6 +42,7 @@ class CloudReport:
     left_points: int
     right_points: int
     sternum_points: int
+    levelled_points: int
 
 
 def surface_points(vol: Volume, spacing_mm: float, seed: int, up: np.ndarray) -> np.ndarray:
@@ -154,8 +161,10 @@ def build_cloud(
     left_dir: np.ndarray,
     up: np.ndarray,
     seed: int,
+    level_of: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[pv.PolyData, CloudReport]:
-    """P_us with labels left / right / sternum, and what the cleaning removed."""
+    """P_us with labels left / right / sternum (and side and level, ``L3``, where
+    ``level_of`` tells a point's cartilage number), and what the cleaning removed."""
     raw = surface_points(vol, spacing_mm, seed, up)
     if len(raw) == 0:
         frames = int((vol.cartilage_hits > 0).any(axis=(1, 2)).sum())
@@ -167,20 +176,28 @@ def build_cloud(
         )
     pts, clusters, removed, dropped, kept = clean(raw, eps, min_samples, min_cluster)
     sides = split_sides(pts, clusters, left_dir)
-    parts, labels = [pts], [sides]
+    parts, labels, names = [pts], [sides.copy()], dict(NAMES)
     if (sides == LEFT).any() and (sides == RIGHT).any():
         rect = fake_sternum(pts, sides, spacing_mm)
         parts.append(rect)
         labels.append(np.full(len(rect), STERNUM))
-    cloud = labelled_points(np.concatenate(parts), np.concatenate(labels), NAMES)
-    lab = np.concatenate(labels)
+    level = level_of(pts) if level_of is not None else np.zeros(len(pts), int)
+    for side in LEVELLED:
+        mine = sides == side
+        level[mine] = by_piece(pts[mine], level[mine], PIECE_MM)
+    for side, (base, letter) in LEVELLED.items():
+        for k in np.unique(level[(sides == side) & (level > 0)]):
+            labels[0][(sides == side) & (level == k)] = base + k
+            names[base + int(k)] = f"{letter}{k}"
+    cloud = labelled_points(np.concatenate(parts), np.concatenate(labels), names)
     report = CloudReport(
         len(raw),
         kept,
         removed,
         dropped,
-        int((lab == LEFT).sum()),
-        int((lab == RIGHT).sum()),
-        int((lab == STERNUM).sum()),
+        int((sides == LEFT).sum()),
+        int((sides == RIGHT).sum()),
+        sum(len(r) for r in parts[1:]),
+        int((level > 0).sum()),
     )
     return cloud, report

@@ -16,9 +16,15 @@ from ribpath.scene import point_labels
 COLOURS = {"left": "tab:orange", "right": "tab:cyan", "sternum": "tab:pink"}
 
 
+def _colour(name: str) -> str:
+    """A side's colour, or one per cartilage level for points named ``L3``, ``R5``..."""
+    return COLOURS.get(name) or (f"C{int(name[1:]) % 10}" if name[1:].isdigit() else "w")
+
+
 def volume_slices(img: sitk.Image, cloud: pv.PolyData, band_mm: float = 1.5) -> bytes:
     """Three orthogonal slices through the cartilage centroid: intensity in grey, cartilage
-    channel in green, P_us points within ``band_mm`` of the slice by label."""
+    channel in green, P_us points within ``band_mm`` of the slice by label (side, or
+    cartilage level where the sweep named it)."""
     arr = sitk.GetArrayViewFromImage(img)  # z y x c
     origin, sp = np.array(img.GetOrigin()), img.GetSpacing()[0]
     cart = arr[..., 1]
@@ -48,9 +54,7 @@ def volume_slices(img: sitk.Image, cloud: pv.PolyData, band_mm: float = 1.5) -> 
         near = np.abs(pts[:, 2 - axis] - level) <= band_mm
         for value, name in names.items():
             sel = near & (lab == value) if lab is not None else near
-            ax.scatter(
-                pts[sel, world[1]], pts[sel, world[0]], s=2, c=COLOURS.get(name, "w"), label=name
-            )
+            ax.scatter(pts[sel, world[1]], pts[sel, world[0]], s=2, c=_colour(name), label=name)
         ax.set_xlabel("xyz"[world[1]] + " (mm)")
         ax.set_ylabel("xyz"[world[0]] + " (mm)")
         ax.set_title(f"{'xyz'[2 - axis]} = {level:.0f} mm", fontsize=9)

@@ -16,6 +16,7 @@ from ribpath.vocabulary import CARTILAGE_MASK
 from ribpath_compound import CompoundParams
 
 from .cloud import STERNUM, build_cloud
+from .levels import levels
 from .reconstruct import Volume, check_poses, reconstruct
 
 
@@ -135,6 +136,7 @@ def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]
         raise DataError("patient_left: must be a non-zero direction")
     up = -poses[use, :3, 1].mean(0)  # towards the probe: against the beam (image rows)
     up /= np.linalg.norm(up)
+    head = np.cross(up, left)  # LPS: superior = left x posterior
     cloud, rep = build_cloud(
         vol,
         p.point_spacing_mm,
@@ -144,6 +146,7 @@ def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]
         left / np.linalg.norm(left),
         up,
         p.seed,
+        lambda pts: levels(pts, sweep, poses, head),
     )
     truth = inputs.get("gt_surface")
     metrics = against_truth(cloud, vol, truth, up, p.coverage_mm) if truth is not None else {}

@@ -57,10 +57,11 @@ class Probe:
 @dataclass(frozen=True)
 class Line:
     """One line scan: a polyline of (x, z) points in undeformed body coordinates; ``plane``
-    names the image plane."""
+    names the image plane, ``space`` the intercostal space a lateral line follows ("2-3")."""
 
     path: tuple[tuple[float, float], ...]
     plane: str  # "sagittal" (aperture along z) or "transverse" (aperture along x)
+    space: str = ""
 
     @property
     def length(self) -> float:
@@ -115,7 +116,9 @@ def scan_lines(anatomy: Anatomy) -> list[Line]:
     x = np.linspace(-(reach + 25.0), reach + 25.0, 121)
     lines = [
         Line(
-            tuple(zip(x.tolist(), _space_z(anatomy, k, x, hold).tolist(), strict=True)), "sagittal"
+            tuple(zip(x.tolist(), _space_z(anatomy, k, x, hold).tolist(), strict=True)),
+            "sagittal",
+            f"{k}-{k + 1}",
         )
         for k, hold in ((2, "upper"), (3, ""), (4, "lower"))
     ]
@@ -154,6 +157,7 @@ class Acquisition:
     image_to_reference: np.ndarray  # (N, 4, 4) recorded (tracked) pose, robot frame
     timestamps: np.ndarray  # (N,) s
     speed_mm_s: float
+    spaces: tuple[str, ...] = ()  # per frame: the intercostal space its line follows, or ""
 
 
 def acquire(
@@ -173,7 +177,7 @@ def acquire(
     speed = total / (frames / IMAGE_FPS)
     counts = np.diff(np.round(np.cumsum([0] + [ln.length for ln in lines]) / total * frames))
     i2p = probe.image_to_probe()
-    true_poses, rec, stamps = [], [], []
+    true_poses, rec, stamps, spaces = [], [], [], []
     t0 = 0.0
     for line, n in zip(lines, counts.astype(int), strict=True):
         duration = line.length / speed
@@ -193,6 +197,7 @@ def acquire(
         true_poses.append(interpolate_poses(rt, probe_body, np.minimum(it, rt[-1])) @ i2p)
         rec.append(interpolate_poses(rt, robot, np.clip(it + temporal_offset_s, 0, rt[-1])) @ i2p)
         stamps.append(t0 + it)
+        spaces += [line.space] * n
         t0 += rt[-1] + 2.0  # the robot takes 2 s to move to the next line
     recorded = np.concatenate(rec)
     if noise_mm or noise_deg:
@@ -202,6 +207,7 @@ def acquire(
         recorded,
         np.concatenate(stamps),
         float(speed),
+        tuple(spaces),
     )
 
 

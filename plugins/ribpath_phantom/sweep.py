@@ -64,9 +64,12 @@ def simulate_sweep(
         "ribpath_TemporalOffset": repr(float(temporal_offset_s)),
         "ribpath_SpeedMmPerS": f"{acq.speed_mm_s:.3f}",
     }
-    sweep = Sweep(images, acq.image_to_reference, acq.timestamps, probe.spacing, meta)
+    # the protocol's record of which intercostal space each lateral line followed
+    fields = {"IntercostalSpace": acq.spaces}
+    poses, stamps = acq.image_to_reference, acq.timestamps
+    sweep = Sweep(images, poses, stamps, probe.spacing, meta, fields)
     mask_meta = {"ribpath_MaskValues": " ".join(f"{k}={v}" for k, v in MASK_VALUES.items())}
-    mask_sweep = Sweep(masks, acq.image_to_reference, acq.timestamps, probe.spacing, mask_meta)
+    mask_sweep = Sweep(masks, poses, stamps, probe.spacing, mask_meta, fields)
     names = [CLASSES[c] for c in classes]
     table = {
         "classes": list(CLASSES),

@@ -30,7 +30,8 @@ def classes_table(classes: np.ndarray, probabilities: np.ndarray | None = None) 
 
 def _sweep_like(sweep: Sweep, masks: np.ndarray) -> Sweep:
     meta = {"ribpath_MaskValues": "cartilage=1 rib=2 sternum=3 bone=4"}
-    return Sweep(masks, sweep.image_to_reference, sweep.timestamps, sweep.spacing, meta)
+    poses, stamps = sweep.image_to_reference, sweep.timestamps
+    return Sweep(masks, poses, stamps, sweep.spacing, meta, sweep.frame_fields)
 
 
 def agreement(masks: np.ndarray, classes: np.ndarray, inputs: Mapping[str, Any]) -> dict:

@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import pyvista as pv
+from scipy.spatial import cKDTree
 
 from ribpath import DataError, ParamsError
-from ribpath.scene import Sweep
+from ribpath.scene import Sweep, label_names
 from ribpath_compound import CompoundParams
 from ribpath_compound.method import run_compound, shift_poses
 from ribpath_compound.reconstruct import reconstruct
@@ -153,10 +154,21 @@ def test_pus_from_true_masks_lies_on_the_true_cartilage_surface(patient) -> None
     assert m["chamfer_mm"] <= 0.6, m
     assert m["coverage"] >= 0.9, m
     cloud = out["points"]
-    names = set(np.asarray(cloud.field_data["label_names"]).tolist())
-    assert {"1:left", "2:right", "3:sternum"} <= names
+    names = label_names(cloud)
     # the patient's left is robot -y in the phantom's set-up: left points lie at lower y
     lab, pts = np.asarray(cloud.point_data["label"]), np.asarray(cloud.points)
-    assert pts[lab == 1, 1].mean() < pts[lab == 3, 1].mean() < pts[lab == 2, 1].mean()
+    ours = np.array([names[v] for v in lab])
+    side = np.array([n[:1].upper() if n != "sternum" else "S" for n in ours])
+    assert set(side) == {"L", "R", "S"}
+    assert pts[side == "L", 1].mean() < pts[side == "S", 1].mean() < pts[side == "R", 1].mean()
     img = out["volume"]
     assert img.GetNumberOfComponentsPerPixel() == 3 and img.GetSpacing() == (0.5, 0.5, 0.5)
+    # the lateral lines' named spaces name most points' cartilage, and name it right
+    truth = patient.get("gt_cartilage_surface").data
+    true_names = label_names(truth)
+    gap, near = cKDTree(truth.points).query(pts)
+    true = np.array([true_names[v] for v in np.asarray(truth.point_data["label"])[near]])
+    levelled = np.char.str_len(ours) <= 3  # "L3" and the like, not "left" or "sternum"
+    judged = levelled & (gap <= 2.0)
+    assert levelled.sum() >= 0.8 * (side != "S").sum()
+    assert (ours[judged] == true[judged]).mean() >= 0.99

@@ -103,6 +103,16 @@ def test_our_own_sweep_round_trips_exactly_through_the_plus_reader(tmp_path):
     assert np.allclose(back.spacing, sweep.spacing) and np.allclose(
         back.timestamps, sweep.timestamps
     )
+    assert back.frame_fields == sweep.frame_fields
+    # a frame the reader skips takes its fields with it
+    header = path.read_bytes()
+    path.write_bytes(
+        header.replace(b"Seq_Frame0000_ImageStatus = OK", b"Seq_Frame0000_ImageStatus = INVALID")
+    )
+    assert (
+        read_recording(path).frame_fields["IntercostalSpace"]
+        == sweep.frame_fields["IntercostalSpace"][1:]
+    )
 
 
 def test_a_detached_mhd_recording_reads_like_the_local_one(tmp_path):

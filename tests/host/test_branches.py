@@ -43,3 +43,22 @@ def test_a_side_off_the_alignment_is_still_paired_with_its_own_cartilages(pair) 
     # without the per-side ICP (pairs within 0.01 mm: no motion) the same shift loses points
     _, unrefined, _ = _pairing(pair, 8.0, 0.01)
     assert unrefined < paired - 300, (unrefined, paired)
+
+
+def test_a_point_that_names_its_cartilage_goes_to_it_before_a_nearer_one(pair) -> None:
+    """A side shifted a whole cartilage level: nearness pairs it with the wrong branches, but
+    points whose sweep named their level are paired with their own."""
+    f, m = pair["fixed"], pair["moving"]
+    names = label_names(f)
+    true = np.array([names[v] for v in np.asarray(f.point_data["label"])])
+    labels = np.asarray(m.point_data["label"])
+    aligned = pair["initial"].apply(np.asarray(m.points))
+    template = {n: aligned[labels == v] for v, n in label_names(m).items() if n != "sternum"}
+    points = np.asarray(f.points).copy()
+    right = np.array([n.startswith("R") for n in true])
+    points[right] += template["R3"].mean(0) - template["R4"].mean(0)  # right side a level up
+    got = observed_branches(
+        template, points, np.asarray(f.point_data["label"]), names, PairingParams(refine_mm=0.01)
+    )
+    wrong = sum(int((true[idx] != n).sum()) for n, idx in got.items())
+    assert wrong == 0 and sum(len(i) for i in got.values()) > 0

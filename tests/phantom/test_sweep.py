@@ -199,6 +199,13 @@ def test_the_saved_sweep_read_as_slicer_reads_it_lands_on_the_true_cartilage(pat
         ras = (m.reshape(4, 4) @ pix)[:3].T
         gap, _ = surface.query(ras * [-1, -1, 1])  # RAS -> LPS
         assert np.median(gap) < 2.0, i
+    # each lateral line names the space it follows, as a per-frame field ITK and PLUS read
+    spaces = [seq.GetMetaData(f"Seq_Frame{i:04d}_IntercostalSpace") for i in (0, 1)]
+    assert spaces == ["2-3", "2-3"]
+    last = masks.n_frames - 1  # a parasternal line's frame follows no space
+    assert not seq.HasMetaDataKey(f"Seq_Frame{last:04d}_IntercostalSpace")
+    named = [s for s in masks.frame_fields["IntercostalSpace"] if s]
+    assert sorted(set(named)) == ["2-3", "3-4", "4-5"]
 
 
 def test_psf_from_the_field_simulator_is_narrowest_at_the_focus():

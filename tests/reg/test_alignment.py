@@ -110,3 +110,28 @@ def test_a_sweep_whose_coverage_shifts_its_centroids_is_not_aligned_a_level_off(
     pts = np.asarray(moving.points)
     off = np.linalg.norm(t.apply(pts) - (pts @ truth[:3, :3].T + truth[:3, 3]), axis=1)
     assert off.mean() < 8.0, off.mean()
+
+
+def test_a_partial_sweep_whose_lines_named_their_spaces_is_aligned_at_its_level(registry):
+    """A sweep that saw only the sternal 45 % of each cartilage: the ladder of short pieces
+    beside the sternum fits a level up or down about as well, and with sides alone the
+    alignment settles a level off (25.8 mm from the truth on these clouds). Where the sweep's
+    lateral lines named the spaces they followed, P_us names each piece's cartilage (``L3``),
+    and a fit a level off finds no partners.
+
+    The clouds are a phantom pair's (development cohort 6: template 601's CT cloud, every third
+    point; patient 651's P_us from the true masks, cut to the sternal 45 % of each cartilage,
+    every second point); ``truth.json`` is the rigid fit of the two true cartilage surfaces."""
+    import json
+    from pathlib import Path
+
+    data = Path(__file__).parent / "data" / "partial-levels"
+    moving = pv.read(data / "template_points.vtp")
+    fixed = pv.read(data / "patient_points.vtp")
+    names = set(np.asarray(fixed.field_data["label_names"]).tolist())
+    assert any(n.split(":")[1] in ("L2", "L3") for n in names)  # P_us names its levels
+    truth = np.array(json.loads((data / "truth.json").read_text())["template_to_patient"])
+    t = _align(registry, moving, fixed)["transform"]
+    pts = np.asarray(moving.points)
+    off = np.linalg.norm(t.apply(pts) - (pts @ truth[:3, :3].T + truth[:3, 3]), axis=1)
+    assert off.mean() < 8.0, off.mean()

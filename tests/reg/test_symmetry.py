@@ -9,7 +9,15 @@ from scipy.spatial.transform import Rotation
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import label_names
-from ribpath_align.symmetry import STERNUM, Partners, mirror_plane, planar_fit, planar_icp
+from ribpath_align.symmetry import (
+    STERNUM,
+    Partners,
+    mirror_plane,
+    part_code,
+    planar_fit,
+    planar_icp,
+    side_of,
+)
 from tests.conftest import rotation
 
 
@@ -93,3 +101,16 @@ def test_a_named_point_pairs_only_within_its_part_and_an_unnamed_one_with_any():
     # a part the cloud does not name pairs freely (a cloud without a sternum)
     plain = Partners(cloud[:2], np.array([1, -1]))
     assert plain.query(probe[:1], np.array([STERNUM]), 15.0)[1].tolist() == [1]
+
+
+def test_a_named_cartilage_level_pairs_with_its_own_or_one_of_unknown_level_on_its_side():
+    # left cartilage 3, left cartilage 4, left of unknown level, right cartilage 3
+    cloud = np.array([[0.0, 0, 0], [10.0, 0, 0], [30.0, 0, 0], [9.5, 0, 0]])
+    parts = np.array([part_code(1, 3), part_code(1, 4), part_code(1), part_code(-1, 3)])
+    partners = Partners(cloud, parts)
+    probe = np.full((3, 3), [9.0, 0, 0])
+    got = partners.query(probe, np.array([part_code(1, 3), part_code(1), part_code(1, 5)]), 50)
+    # cartilage 3 skips the nearer cartilage 4 and the right side; a left point of unknown
+    # level takes any left one; a level the cloud lacks takes the side's unknown-level points
+    assert got[1].tolist() == [0, 1, 2]
+    assert side_of(parts).tolist() == [1, 1, 1, -1]

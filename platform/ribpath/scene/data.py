@@ -17,6 +17,8 @@ class Sweep:
     ``image_to_reference[i]`` is the rigid pose of frame ``i``: it maps a point of the image plane,
     in millimetres from the centre of the first pixel (x along columns, y down the rows, z = 0),
     into the reference frame (the robot base, LPS, mm). Pixel spacing is separate, in ``spacing``.
+    ``frame_fields`` holds a recording's own per-frame text fields (PLUS's
+    ``Seq_FrameNNNN_<Name>``), one string per frame, empty where a frame has none.
     """
 
     frames: np.ndarray
@@ -24,6 +26,7 @@ class Sweep:
     timestamps: np.ndarray
     spacing: tuple[float, float]
     meta: dict[str, str] = field(default_factory=dict)
+    frame_fields: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:

@@ -137,6 +137,11 @@ def _validate_sweep(sweep: Any, meta: dict[str, Any]) -> None:
     sx, sy = sweep.spacing
     if not (sx > 0 and sy > 0 and np.isfinite(sx) and np.isfinite(sy)):
         raise DataError(f"sweep pixel spacing must be positive, got {sweep.spacing}")
+    for name, values in sweep.frame_fields.items():
+        if not FIELD_NAME.fullmatch(name) or name in FRAME_KEYS or name.endswith(TRANSFORM_KEYS):
+            raise DataError(f"sweep frame field {name!r}: not a free PLUS per-frame field name")
+        if len(values) != n or any("\n" in str(v) for v in values):
+            raise DataError(f"sweep frame field {name!r}: {len(values)} values for {n} frames")
 
 
 def _validate_transform(t: Any, meta: dict[str, Any]) -> None:
@@ -333,6 +338,27 @@ def to_lps(poly: pv.PolyData, path: FsPath) -> pv.PolyData:
 
 
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
+FIELD_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*")
+FRAME_KEYS = {"FrameNumber", "Timestamp", "UnfilteredTimestamp", "ImageStatus"}
+TRANSFORM_KEYS = ("Transform", "TransformStatus")
+PER_FRAME = re.compile(r"^Seq_Frame(\d+)_([A-Za-z][A-Za-z0-9]*)$")
+
+
+def frame_fields(header: dict[str, str], n: int) -> dict[str, list[str]]:
+    """A sequence header's free per-frame fields (``Seq_FrameNNNN_<Name>`` other than the
+    frame number, timestamps, statuses and transforms), one string per frame, empty where a
+    frame lacks the field."""
+    out: dict[str, list[str]] = {}
+    for key, value in header.items():
+        m = PER_FRAME.match(key)
+        if not m or m.group(2) in FRAME_KEYS or m.group(2).endswith(TRANSFORM_KEYS):
+            continue
+        i = int(m.group(1))
+        if i < n:
+            out.setdefault(m.group(2), [""] * n)[i] = value
+    return out
+
+
 POSE_SPACE = "ribpath_PoseSpace"  # the space the per-frame poses map into (RAS: Slicer's)
 
 
@@ -375,6 +401,9 @@ def _write_sweep(sweep: Sweep, path: FsPath) -> dict[str, FsPath]:
         lines.append(f"Seq_Frame{i:04d}_ImageToReferenceTransformStatus = OK")
         lines.append(f"Seq_Frame{i:04d}_Timestamp = {float(sweep.timestamps[i])!r}")
         lines.append(f"Seq_Frame{i:04d}_ImageStatus = OK")
+        for name, values in sorted(sweep.frame_fields.items()):
+            if values[i]:
+                lines.append(f"Seq_Frame{i:04d}_{name} = {values[i]}")
     lines.append("ElementDataFile = LOCAL")
     with open(path, "wb") as fh:
         fh.write(("\n".join(lines) + "\n").encode("ascii"))
@@ -473,9 +502,8 @@ def read_sequence_metafile(path: FsPath) -> Sweep:
     meta = {
         k: v for k, v in header.items() if k not in STANDARD_KEYS and not k.startswith("Seq_Frame")
     }
-    return Sweep(
-        frames=frames, image_to_reference=poses, timestamps=stamps, spacing=(sx, sy), meta=meta
-    )
+    fields = {k: tuple(v) for k, v in frame_fields(header, n).items()}
+    return Sweep(frames, poses, stamps, (sx, sy), meta, fields)
 
 
 def _read_sweep(path: FsPath, sidecars: dict[str, FsPath]) -> Sweep:
@@ -724,6 +752,7 @@ def same_data(kind: str, a: Any, b: Any, atol: float = 1e-6) -> bool:
             and np.allclose(a.timestamps, b.timestamps, atol=1e-9)
             and np.allclose(a.spacing, b.spacing)
             and a.meta == b.meta
+            and a.frame_fields == b.frame_fields
         )
     if kind == "transform":
         if type(a) is not type(b):
