@@ -115,7 +115,7 @@ def test_a_sweep_whose_coverage_shifts_its_centroids_is_not_aligned_a_level_off(
 def test_a_partial_sweep_whose_lines_named_their_spaces_is_aligned_at_its_level(registry):
     """A sweep that saw only the sternal 45 % of each cartilage: the ladder of short pieces
     beside the sternum fits a level up or down about as well, and with sides alone the
-    alignment settles a level off (25.8 mm from the truth on these clouds). Where the sweep's
+    alignment settles a level off on these clouds. Where the sweep's
     lateral lines named the spaces they followed, P_us names each piece's cartilage (``L3``),
     and a fit a level off finds no partners.
 
