@@ -187,8 +187,6 @@ def _named(
     """``found`` with every point that names a template branch (``own``: each point's label)
     on that branch instead, if it lies within ``gate_mm`` of it, and on none otherwise: the
     sweep's record of its lines' spaces outranks nearness."""
-    from scipy.spatial import cKDTree
-
     own_arr = np.asarray(own)
     named = np.isin(own_arr, list(template))
     if not named.any():
@@ -196,6 +194,6 @@ def _named(
     out = {n: i[~named[i]] for n, i in found.items()}
     for name in np.unique(own_arr[named]):
         idx = np.flatnonzero(own_arr == name)
-        near = cKDTree(template[name]).query(points[idx], distance_upper_bound=gate_mm)[0]
-        out[name] = np.union1d(out.get(name, np.array([], int)), idx[np.isfinite(near)])
+        near = nearest_distances(points[idx], template[name]) <= gate_mm
+        out[name] = np.union1d(out.get(name, np.array([], int)), idx[near])
     return {n: i for n, i in out.items() if len(i)}

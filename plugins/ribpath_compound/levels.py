@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ribpath import DataError
+from ribpath.branches import pieces
 from ribpath.scene import Sweep
 
 FIELD = "IntercostalSpace"
@@ -149,12 +150,9 @@ def by_piece(points: np.ndarray, level: np.ndarray, eps_mm: float) -> np.ndarray
     """``level`` with each connected piece's stray verdicts (a level under ``MINOR`` of the
     piece's named points) set to the piece's main level: a line that runs close to a
     cartilage sees part of its cross-section on the wrong side of the probe."""
-    from sklearn.cluster import DBSCAN
-
     out = level.copy()
-    pieces = DBSCAN(eps=eps_mm, min_samples=4).fit_predict(points)
-    for k in np.unique(pieces[pieces >= 0]):
-        named = np.flatnonzero((pieces == k) & (level > 0))
+    for piece in pieces(points, eps_mm, 1):
+        named = piece[level[piece] > 0]
         if not len(named):
             continue
         values, counts = np.unique(level[named], return_counts=True)

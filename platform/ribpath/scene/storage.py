@@ -140,8 +140,10 @@ def _validate_sweep(sweep: Any, meta: dict[str, Any]) -> None:
     for name, values in sweep.frame_fields.items():
         if not FIELD_NAME.fullmatch(name) or name in FRAME_KEYS or name.endswith(TRANSFORM_KEYS):
             raise DataError(f"sweep frame field {name!r}: not a free PLUS per-frame field name")
-        if len(values) != n or any("\n" in str(v) for v in values):
+        if len(values) != n:
             raise DataError(f"sweep frame field {name!r}: {len(values)} values for {n} frames")
+        if any("\n" in str(v) for v in values):
+            raise DataError(f"sweep frame field {name!r}: a value holds a line break")
 
 
 def _validate_transform(t: Any, meta: dict[str, Any]) -> None:
