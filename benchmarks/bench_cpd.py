@@ -3,12 +3,14 @@
     python benchmarks/bench_cpd.py [--points 1500] [--large 30000]
 
 Input: probreg's face-x -> face-y (23,728 points, rows correspond), ../shared/data/peers/.
-A last row fits two subsamples whose rows differ (as two scans' would): the row error then
-shows how much of the subsample figure comes from rows that correspond.
 The peers run with their default parameters on a common subsample of ``--points`` rows (at the
 full 23,728 points pycpd needs an M x N matrix per step, several GB, and hours); ribpath runs on
-the same subsample and on the full clouds. Error: mean distance of each moved point to its
-corresponding fixed point. ``--large`` also times ribpath at that many points per cloud.
+the same subsample and on the full clouds, where it fits every point. Two more rows fit
+subsamples only and move every row by the fitted field: 2,000 evenly spread points of each
+cloud (a subsampled fit of the same clouds), and two random 2,000-row subsamples whose rows
+differ, as two scans' would. Errors: ``row``, the mean distance of each moved point to its
+corresponding fixed point; ``surface``, the mean distance of each moved point to the nearest
+point of the whole fixed cloud. ``--large`` also times ribpath at that many points per cloud.
 ``--density 1500,4000,8000`` fits every point of subsamples of those sizes (no inner
 subsample), once with rows that correspond and once with rows that differ: how the row error
 depends on the density of the clouds rather than on the fit's own subsampling.
@@ -25,10 +27,11 @@ from pathlib import Path
 
 import numpy as np
 import pyvista as pv
+from scipy.spatial import cKDTree
 
 from ribpath.registry import Registry
 from ribpath_reg_cpd import CpdParams
-from ribpath_reg_cpd.cpd import cpd_nonrigid
+from ribpath_reg_cpd.cpd import cpd_nonrigid, farthest_subsample
 
 CPD_ARGS = ("beta", "lam", "w", "max_iterations", "tolerance", "max_points", "rank")
 
@@ -72,39 +75,48 @@ def main() -> None:
     rows = np.random.default_rng(0).choice(len(x), args.points, replace=False)
     xs, ys = x[rows], y[rows]
     reg = Registry(only={"ribpath_reg_cpd"})
+    fixed = cKDTree(y)
 
-    def err(moved: np.ndarray, target: np.ndarray) -> float:
-        return float(np.linalg.norm(moved - target, axis=1).mean())
+    def err(moved: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+        row = float(np.linalg.norm(moved - target, axis=1).mean())
+        return row, float(fixed.query(moved, workers=-1)[0].mean())
 
+    params = {k: getattr(CpdParams(), k) for k in CPD_ARGS}
+
+    def subsampled(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+        t = time.perf_counter()
+        fit = cpd_nonrigid(x[a], y[b], **params)
+        return fit(x), time.perf_counter() - t
+
+    n = len(x)
     results = []
     moved, sec = ours(reg, xs, ys)
-    results.append(("ribpath registration.cpd", args.points, err(moved, ys), sec))
+    results.append(("ribpath registration.cpd", args.points, *err(moved, ys), sec))
     moved, sec = pycpd_run(xs, ys)
-    results.append(("pycpd 2.0 DeformableRegistration", args.points, err(moved, ys), sec))
+    results.append(("pycpd 2.0 DeformableRegistration", args.points, *err(moved, ys), sec))
     moved, sec = probreg_run(xs, ys)
-    results.append(("probreg 0.3.8 registration_cpd nonrigid", args.points, err(moved, ys), sec))
+    results.append(("probreg 0.3.8 registration_cpd nonrigid", args.points, *err(moved, ys), sec))
     moved, sec = ours(reg, x, y)
-    results.append(("ribpath registration.cpd (full clouds)", len(x), err(moved, y), sec))
-    # two subsamples of the same size whose rows do not correspond (as two scans'): the fitted
-    # field moves every row of x, scored against its partner in y
+    results.append(("ribpath registration.cpd, every point", n, *err(moved, y), sec))
+    spread = params["max_points"]
+    moved, sec = subsampled(farthest_subsample(x, spread), farthest_subsample(y, spread))
+    results.append((f"ribpath CPD fitted on {spread:,} spread points", n, *err(moved, y), sec))
     rng = np.random.default_rng(1)
-    a, b = rng.choice(len(x), 2000, replace=False), rng.choice(len(x), 2000, replace=False)
-    t = time.perf_counter()
-    fit = cpd_nonrigid(x[a], y[b], **{k: getattr(CpdParams(), k) for k in CPD_ARGS})
-    sec = time.perf_counter() - t
-    results.append(("ribpath CPD, 2,000 + 2,000 rows that differ", len(x), err(fit(x), y), sec))
+    moved, sec = subsampled(rng.choice(n, 2000, replace=False), rng.choice(n, 2000, replace=False))
+    results.append(("ribpath CPD on 2,000 + 2,000 rows that differ", n, *err(moved, y), sec))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
-    print(f"before registration: mean error {err(xs, ys):.3f} (subsample), {err(x, y):.3f} (full)")
-    from scipy.spatial import cKDTree
-
+    print(
+        f"before registration: row error {err(xs, ys)[0]:.3f} (subsample), {err(x, y)[0]:.3f}"
+        f" (full); surface {err(x, y)[1]:.3f}"
+    )
     spacing = np.median(cKDTree(x).query(x, k=2)[0][:, 1])
     print(f"face-x: median nearest-neighbour spacing {spacing:.2f} mm")
-    print("| method | points | mean error | seconds |\n|---|---|---|---|")
-    for name, n, e, s in results:
-        print(f"| {name} | {n} | {e:.3f} | {s:.2f} |")
-    base = results[0][3]
+    print("| method | points | row error | surface | seconds |\n|---|---|---|---|---|")
+    for name, count, row, surface, s in results:
+        print(f"| {name} | {count:,} | {row:.3f} | {surface:.3f} | {s:.2f} |")
+    base = results[0][4]
     print(
-        f"speed-up vs pycpd: {results[1][3] / base:.1f}x, vs probreg: {results[2][3] / base:.1f}x"
+        f"speed-up vs pycpd: {results[1][4] / base:.1f}x, vs probreg: {results[2][4] / base:.1f}x"
     )
     if args.large:
         rng = np.random.default_rng(1)

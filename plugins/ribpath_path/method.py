@@ -56,13 +56,16 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
         raise DataError("the transform gave no finite position for every template point")
     labels, names = point_labels(cloud)
     fixed = inputs.get("fixed")
-    patient = cartilage = fixed_labels = None
+    patient = cartilage = fixed_labels = cartilage_names = None
     fixed_names: dict[int, str] = {}
     if fixed is not None:
         patient = np.asarray(fixed.points, float)
         fixed_labels, fixed_names = point_labels(fixed)
         sternum = [v for v, n in fixed_names.items() if n == "sternum"]
         cartilage = patient if fixed_labels is None else patient[~np.isin(fixed_labels, sternum)]
+        if fixed_labels is not None:
+            part = fixed_labels[~np.isin(fixed_labels, sternum)]
+            cartilage_names = np.array([fixed_names.get(int(v), "") for v in part], dtype=str)
     path = transfer(
         inputs["waypoints"],
         template,
@@ -73,6 +76,7 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
         cartilage,
         p,
         inputs["transform"].apply,
+        cartilage_names,
     )
     flags: dict[str, int] = {}
     for w in path.waypoints:

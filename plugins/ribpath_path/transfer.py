@@ -5,11 +5,14 @@ give a rigid fit (Kabsch) that carries the waypoint and its probe directions. On
 the space's two bounding cartilages count when the cloud is labelled, so a sphere that reaches a
 third cartilage or the sternum does not pull the fit. The sphere grows when it holds too few
 points. Each transferred waypoint is checked against the patient's cloud: both bounding
-cartilages must be observed near it (support), and the probe must look through the window.
+cartilages must be observed near it (support), by the patient's points of the same level where
+the sweep names levels (a side registered a whole level off lands on observed cartilage, but
+on the wrong one), and the probe must look through the window.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 
 import numpy as np
@@ -25,6 +28,7 @@ from .window import check
 UNSAFE = {
     "few_points",
     "unsupported",
+    "other_level",
     "folded",
     "over_bone",
     "shadowed",
@@ -33,14 +37,48 @@ UNSAFE = {
 }
 
 
-def _members(w: Waypoint, n: int, labels: np.ndarray | None, names: dict[int, str]) -> list:
-    """Masks over the ``n`` template points of each bounding cartilage of ``w``'s space (one
-    all-true mask when the cloud is unlabelled or lacks those labels)."""
+def _members(
+    w: Waypoint, n: int, labels: np.ndarray | None, names: dict[int, str]
+) -> list[tuple[str | None, np.ndarray]]:
+    """Name and mask over the ``n`` template points of each bounding cartilage of ``w``'s space
+    (one unnamed all-true mask when the cloud is unlabelled or lacks those labels)."""
     value_of = {name: v for v, name in names.items()}
     wanted = [f"{w.side}{k}" for k in w.space.split("-")] if w.space and w.side else []
     if labels is None or not wanted or not all(name in value_of for name in wanted):
-        return [np.ones(n, bool)]
-    return [labels == value_of[name] for name in wanted]
+        return [(None, np.ones(n, bool))]
+    return [(name, labels == value_of[name]) for name in wanted]
+
+
+LEVEL_NAME = re.compile(r"([LR])(\d+)")
+
+
+class LevelSupport:
+    """The patient's cartilage points that may support a template cartilage ``Sk``: those the
+    sweep named ``Sk`` and those of no named level; none named another level of that side."""
+
+    def __init__(self, points: np.ndarray | None, names: np.ndarray | None) -> None:
+        self.points, self.names = points, names
+        self.trees: dict[str, cKDTree | bool | None] = {}
+        self.sides = np.array(  # the side of each point named with a level, "" for the rest
+            [m[1] if (m := LEVEL_NAME.fullmatch(n)) else "" for n in names]
+            if names is not None
+            else [],
+            dtype=str,
+        )
+
+    def tree(self, cartilage: str | None) -> cKDTree | bool | None:
+        """The supporting points' tree; ``False`` where the patient names no level of that side
+        (no evidence either way)."""
+        found = LEVEL_NAME.fullmatch(cartilage or "")
+        if self.points is None or self.names is None or found is None:
+            return False
+        if cartilage not in self.trees:
+            other = (self.sides == found[1]) & (self.names != cartilage)
+            if not (self.sides == found[1]).any():
+                self.trees[cartilage] = False
+            else:
+                self.trees[cartilage] = cKDTree(self.points[~other]) if (~other).any() else None
+        return self.trees[cartilage]
 
 
 def _observed(points: np.ndarray, tree: cKDTree | None, within_mm: float) -> float:
@@ -68,21 +106,25 @@ def transfer(
     cartilage: np.ndarray | None,
     local: TransferParams,
     warp: Callable[[np.ndarray], np.ndarray] | None = None,
+    cartilage_names: np.ndarray | None = None,
 ) -> Path:
     """Carry every waypoint of ``path``; ``moved[i]`` is where ``template[i]`` registered to.
 
     ``patient`` is the patient's bone cloud (the window check); ``cartilage`` its cartilage
     part (the support check: a sternum plane beside a missing cartilage is no evidence of it).
     ``warp`` is the registration's map, when known (the fold-over check).
+    ``cartilage_names`` names each ``cartilage`` point's part (``R3``; ``right`` where the
+    sweep named no level): the level check.
     """
     probe = local.probe(local.margin_mm)
     tree = cKDTree(template)
     patient_tree = cKDTree(patient) if patient is not None and len(patient) else None
     support_tree = cKDTree(cartilage) if cartilage is not None and len(cartilage) else None
+    levels = LevelSupport(cartilage, cartilage_names)
     out = []
     for w in path.waypoints:
         groups = _members(w, len(template), labels, names)
-        bounding = np.logical_or.reduce(groups)
+        bounding = np.logical_or.reduce([g for _, g in groups])
         radius, idx = local.radius_mm, np.array([], int)
         while True:
             idx = np.array(tree.query_ball_point(w.position, radius), int)
@@ -119,12 +161,21 @@ def transfer(
         attrs.update(points=len(idx), radius_mm=radius, fit_rms_mm=fit_rms)
         safe = None
         if patient_tree is not None:
-            support = min(
-                _observed(moved[idx[g[idx]]], support_tree, local.support_mm) for g in groups
-            )
+            support, level_support = 1.0, 1.0
+            for name, g in groups:
+                seen = moved[idx[g[idx]]]
+                support = min(support, _observed(seen, support_tree, local.support_mm))
+                same_level = levels.tree(name)
+                if same_level is not False:
+                    level_support = min(
+                        level_support, _observed(seen, same_level, local.support_mm)
+                    )
             attrs["support"] = round(support, 4)
+            attrs["level_support"] = round(min(level_support, support), 4)
             if support < local.min_support:
                 flags.append("unsupported")
+            elif level_support < local.min_support:
+                flags.append("other_level")
             if beam is not None and aperture is not None:
                 win = check(patient_tree, position, beam, aperture, probe)
                 attrs.update(  # clearance None: no bone under the aperture at all

@@ -1,11 +1,16 @@
-"""Non-rigid Coherent Point Drift (Myronenko & Song 2010) with a low-rank kernel.
+"""Non-rigid Coherent Point Drift (Myronenko & Song 2010), fitted on every point.
 
 The moving cloud Y drifts onto the fixed cloud X as the centroids of a Gaussian mixture whose
 displacement field v(y) = G(y, Y) W is smooth (Gaussian kernel of width beta). Clouds are
-normalised (zero mean, unit RMS radius) so beta and lambda do not depend on units. Large clouds
-are fitted on a subsample (farthest-first, deterministic) and the field is evaluated anywhere,
-so every moving point, and any other template point, moves by the same fitted deformation.
-The M-step uses the K leading eigenvectors of G (Woodbury identity): never an M x N x 3 tensor.
+normalised (zero mean, unit RMS radius) so beta and lambda do not depend on units.
+
+Coarse to fine: EM first runs densely on evenly spread subsamples (at most ``max_points`` per
+cloud) while the mixture is wide; the M-step uses the K leading eigenvectors of G (Woodbury),
+never an M x N x 3 tensor. EM then goes on over every point of both clouds: the field lives in
+the Nystrom features of the coarse kernel (G(y, C) U L^-1/2 over the coarse centres C, exact for
+a kernel much wider than their spacing), and the E-step keeps only the pairs closer than
+``FINE_RADIUS`` sigma (k-d tree), whose Gaussian weight is not negligible. The field is
+evaluated anywhere, so any template point (a waypoint) moves by the same fitted deformation.
 """
 
 from __future__ import annotations
@@ -16,6 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+FINE_RADIUS = 3.0  # E-step pairs within this many sigma: a dropped pair weighs < e^-4.5
+FINE_MODES = 1e-3  # the fine level fits kernel modes at least this share of the leading one
+BLOCK = 8192  # rows of a kernel block (memory: BLOCK x centres floats)
 
 
 @dataclass(frozen=True)
@@ -32,9 +41,9 @@ class CpdResult:
         """Move any points (in the moving cloud's frame, mm) by the fitted deformation."""
         y = (np.asarray(points, float) - self.centre) / self.scale
         out = np.empty_like(y)
-        for start in range(0, len(y), 8192):  # float64: the weights cancel to a small field
-            block = y[start : start + 8192]
-            out[start : start + 8192] = block + _gauss(block, self.basis, self.beta) @ self.weights
+        for start in range(0, len(y), BLOCK):  # float64: the weights cancel to a small field
+            block = y[start : start + BLOCK]
+            out[start : start + BLOCK] = block + _gauss(block, self.basis, self.beta) @ self.weights
         return out * self.scale + self.centre
 
 
@@ -114,16 +123,43 @@ def cpd_nonrigid(
     max_points: int = 3000,
     rank: int = 150,
 ) -> CpdResult:
-    """Fit the non-rigid CPD deformation of ``moving`` onto ``fixed`` (both N x 3, mm)."""
+    """Fit the non-rigid CPD deformation of ``moving`` onto ``fixed`` (both N x 3, mm).
+
+    ``max_iterations`` and ``tolerance`` apply to each of the two levels; the fine level runs
+    only when a cloud has more than ``max_points`` points."""
     centre = moving.mean(0)
     scale = float(np.sqrt(((moving - centre) ** 2).sum(1).mean()))
     y_all = (moving - centre) / scale
     x_all = (fixed - centre) / scale
     y = y_all[farthest_subsample(y_all, max_points)]
     x = x_all[farthest_subsample(x_all, max_points)]
-    m, n, d = len(y), len(x), 3
     vals, vecs = leading_eigen(_gauss(y, y, beta), rank)
-    sigma2 = float(_sqdist(x, y).sum() / (d * m * n))
+    sigma2 = float(_sqdist(x, y).sum() / (3 * len(y) * len(x)))
+    wgt, sigma2, iterations = _coarse(y, x, vals, vecs, sigma2, lam, w, max_iterations, tolerance)
+    if len(y) < len(y_all) or len(x) < len(x_all):
+        wgt, sigma2, more = _fine(
+            y_all, x_all, y, vals, vecs, wgt, sigma2, beta, lam, w, max_iterations, tolerance
+        )
+        iterations += more
+    # v(p) = G(p, Y) W' with W' = Q Q^T W reproduces the low-rank field exactly at the centres
+    # (G Q = Q Lambda) and extends it smoothly everywhere else
+    field = vecs @ (vecs.T @ wgt)
+    return CpdResult(centre, scale, y, field, beta, sigma2 * scale * scale, iterations)
+
+
+def _coarse(
+    y: np.ndarray,
+    x: np.ndarray,
+    vals: np.ndarray,
+    vecs: np.ndarray,
+    sigma2: float,
+    lam: float,
+    w: float,
+    max_iterations: int,
+    tolerance: float,
+) -> tuple[np.ndarray, float, int]:
+    """Dense EM on the subsamples: the weights W (M x 3), sigma^2 and the iterations run."""
+    m, n, d = len(y), len(x), 3
     wgt = np.zeros((m, d))
     t = y.copy()
     x2 = (x * x).sum(1)
@@ -149,10 +185,65 @@ def cpd_nonrigid(
         sigma2 = max(sigma2, 1e-10)
         if abs(old - sigma2) < tolerance * old:
             break
-    # v(p) = G(p, Y) W' with W' = Q Q^T W reproduces the low-rank field exactly at the centres
-    # (G Q = Q Lambda) and extends it smoothly everywhere else
-    field = vecs @ (vecs.T @ wgt)
-    return CpdResult(centre, scale, y, field, beta, sigma2 * scale * scale, iterations)
+    return wgt, sigma2, iterations
+
+
+def _fine(
+    y: np.ndarray,
+    x: np.ndarray,
+    centres: np.ndarray,
+    vals: np.ndarray,
+    vecs: np.ndarray,
+    wgt: np.ndarray,
+    sigma2: float,
+    beta: float,
+    lam: float,
+    w: float,
+    max_iterations: int,
+    tolerance: float,
+) -> tuple[np.ndarray, float, int]:
+    """EM over every point, from the coarse fit; returns weights on the coarse centres.
+
+    With features phi(p) = G(p, C) Q L^-1/2 the field is v = phi b and its CPD penalty
+    tr(W^T G W) is |b|^2, so the M-step is (Phi^T dP Phi + s I) b = Phi^T (PX - dP Y)."""
+    m, n, d = len(y), len(x), 3
+    keep = vals >= FINE_MODES * vals.max()
+    vals, vecs = vals[keep], vecs[:, keep]
+    project = vecs / np.sqrt(vals)
+    phi = np.empty((m, len(vals)))
+    for start in range(0, m, BLOCK):
+        phi[start : start + BLOCK] = _gauss(y[start : start + BLOCK], centres, beta) @ project
+    b = np.sqrt(vals)[:, None] * (vecs.T @ wgt)  # the coarse field, in these features
+    t = y + phi @ b
+    phi32 = phi.astype(np.float32)
+    tree_x = cKDTree(x)
+    x2 = (x * x).sum(1)
+    iterations = 0
+    while iterations < max_iterations:
+        iterations += 1
+        pairs = cKDTree(t).sparse_distance_matrix(
+            tree_x, FINE_RADIUS * np.sqrt(sigma2), output_type="coo_matrix"
+        )
+        if pairs.nnz == 0:
+            break
+        rows, cols = pairs.row, pairs.col
+        k = np.exp(pairs.data**2 * (-0.5 / sigma2))
+        c = (2 * np.pi * sigma2) ** (d / 2) * w / (1 - w) * m / n
+        p = k / (np.bincount(cols, k, minlength=n) + c)[cols]
+        p1, pt1 = np.bincount(rows, p, minlength=m), np.bincount(cols, p, minlength=n)
+        px = np.stack([np.bincount(rows, p * x[cols, j], minlength=m) for j in range(d)], 1)
+        s = lam * sigma2
+        root = phi32 * np.sqrt(p1, dtype=np.float32)[:, None]  # float32: the heavy product
+        gram = (root.T @ root).astype(float) + s * np.eye(len(vals))
+        b = np.linalg.solve(gram, phi.T @ (px - p1[:, None] * y))
+        t = y + phi @ b
+        old = sigma2
+        sigma2 = float((pt1 @ x2 - 2.0 * np.sum(px * t) + p1 @ (t * t).sum(1)) / (p1.sum() * d))
+        sigma2 = max(sigma2, 1e-10)
+        if abs(old - sigma2) < tolerance * old:
+            break
+    # weights on the centres, v(p) = G(p, C) Q L^-1/2 b: already in the span of Q
+    return vecs @ (b / np.sqrt(vals)[:, None]), sigma2, iterations
 
 
 def nearest_residual(points: np.ndarray, fixed: np.ndarray) -> float:

@@ -210,6 +210,31 @@ def test_waypoints_next_to_a_branch_the_sweep_missed_are_unsupported(registry, s
         assert w.safe is not depends
 
 
+def test_waypoints_on_cartilage_the_sweep_names_another_level_are_flagged(registry, subject):
+    """The sweep names the right cartilages one level lower (R3 called R4, as when that side
+    was registered a level off): every right waypoint rests on observed cartilage of another
+    level and is flagged; the left ones agree and stay safe. A sweep that names sides only
+    gives no such evidence and changes nothing."""
+    template, patient, truth_map = subject
+    face = swept_face(patient)
+    names, labels = label_names(face), np.asarray(face.point_data["label"])
+    lower = {v: f"R{int(n[1:]) + 1}" if n.startswith("R") else n for v, n in names.items()}
+    out = _transfer(
+        registry, template, patient, truth_map, labelled_points(face.points, labels, lower)
+    )
+    for w in out["waypoints"].waypoints:
+        assert ("other_level" in w.attrs["flags"]) == (w.side == "R"), (w.id, w.attrs)
+        assert w.safe is (w.side == "L")
+    side = np.where(
+        np.char.startswith(np.array([names[v] for v in labels]), "L"),
+        1,
+        np.where(np.char.startswith(np.array([names[v] for v in labels]), "R"), 2, 3),
+    )
+    sides_only = labelled_points(face.points, side, {1: "left", 2: "right", 3: "sternum"})
+    out = _transfer(registry, template, patient, truth_map, sides_only)
+    assert all(w.safe for w in out["waypoints"].waypoints), out["diagnostics"]
+
+
 def test_planning_refuses_a_cloud_with_no_space_in_view_naming_the_plugin(registry, subject):
     template, _, _ = subject
     cloud = labelled_points(

@@ -50,6 +50,27 @@ def test_recovers_a_smooth_deformation_and_moves_any_point(registry):
     assert np.abs(out["transform"].apply(moving) - moved).max() < 0.3  # stored field = fit
 
 
+def test_clouds_over_max_points_are_fitted_on_every_point(registry):
+    """On the face peer data with a coarse level of 400 points, the fine level over all 1,187
+    brings every point nearer the fixed surface and its partner than the subsample fit does."""
+    from scipy.spatial import cKDTree
+
+    from ribpath_reg_cpd.cpd import cpd_nonrigid, farthest_subsample
+
+    x = np.loadtxt(DATA / "face-x-every20.txt")
+    y = np.loadtxt(DATA / "face-y-every20.txt")
+    out = _run(registry, x, y, max_points=400)
+    moved = np.asarray(out["moved"].points)
+    coarse = cpd_nonrigid(
+        x[farthest_subsample(x, 400)], y[farthest_subsample(y, 400)], 0.5, tolerance=1e-4
+    )
+    surface = cKDTree(y)
+    assert surface.query(moved)[0].mean() < 0.7 * surface.query(coarse(x))[0].mean()
+    row = np.linalg.norm(moved - y, axis=1).mean()
+    assert row < 0.8 * np.linalg.norm(coarse(x) - y, axis=1).mean()
+    assert np.abs(out["transform"].apply(x) - moved).max() < 0.5  # the stored 8 mm grid: the fit
+
+
 def test_face_peer_data_error_drops(registry):
     x = np.loadtxt(DATA / "face-x-every20.txt")
     y = np.loadtxt(DATA / "face-y-every20.txt")
