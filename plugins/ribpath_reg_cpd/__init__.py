@@ -1,6 +1,7 @@
 """Non-rigid Coherent Point Drift: ``registration.cpd``.
 
-Low-rank kernel, subsampled fit, a field that moves any template point (waypoints included).
+Low-rank kernel, coarse to fine: a dense fit on spread subsamples, then EM over every point;
+the field moves any template point (waypoints included).
 
 This module declares the methods; their code loads from ``method.py`` when one runs.
 """
@@ -19,7 +20,10 @@ class CpdParams(Params):
     max_iterations: int = Field(150, ge=1, le=5000, description="EM iterations at most")
     tolerance: float = Field(1e-4, gt=0, description="stop when sigma^2 changes less (relative)")
     max_points: int = Field(
-        2000, ge=50, le=20_000, description="fit on at most this many points per cloud"
+        2000,
+        ge=50,
+        le=20_000,
+        description="points per cloud of the coarse, dense level (the fine level fits all)",
     )
     rank: int = Field(150, ge=5, le=5000, description="leading eigenvectors of the kernel")
     grid_mm: float = Field(
@@ -35,6 +39,6 @@ def ribpath_methods() -> list[Method]:
             stage="registration",
             params=CpdParams,
             run="ribpath_reg_cpd.method:run_cpd",
-            summary="non-rigid Coherent Point Drift, low-rank kernel, subsampled fit",
+            summary="non-rigid Coherent Point Drift, low-rank kernel, fitted on every point",
         )
     ]

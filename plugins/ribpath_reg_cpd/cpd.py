@@ -47,30 +47,30 @@ class CpdResult:
         return out * self.scale + self.centre
 
 
-def _sqdist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Squared distances as one matrix product: [a, |a|^2, 1] . [-2b, 1, |b|^2]."""
+def _sqdist(a: np.ndarray, b: np.ndarray, factor: float = 1.0) -> np.ndarray:
+    """Squared distances times ``factor`` as one matrix product:
+    [a, |a|^2, 1] . factor [-2b, 1, |b|^2] (clipped at 0, rounding aside)."""
     one_a, one_b = np.ones((len(a), 1), a.dtype), np.ones((len(b), 1), b.dtype)
     left = np.hstack([a, (a * a).sum(1, keepdims=True), one_a])
-    right = np.hstack([-2.0 * b, one_b, (b * b).sum(1, keepdims=True)])
+    right = np.hstack([-2.0 * b, one_b, (b * b).sum(1, keepdims=True)]) * factor
     d = left @ right.T
-    return np.maximum(d, 0.0, out=d)
+    return np.maximum(d, 0.0, out=d) if factor > 0 else np.minimum(d, 0.0, out=d)
 
 
 def _gauss(a: np.ndarray, b: np.ndarray, beta: float) -> np.ndarray:
-    return _parallel_exp(_sqdist(a, b), a.dtype.type(-0.5 / (beta * beta)))
+    return _parallel_exp(_sqdist(a, b, a.dtype.type(-0.5 / (beta * beta))))
 
 
 WORKERS = os.cpu_count() or 1
 _POOL = ThreadPoolExecutor(max_workers=WORKERS)
 
 
-def _parallel_exp(a: np.ndarray, factor: np.floating) -> np.ndarray:
-    """exp(a * factor) in place, row blocks on every core (numpy releases the GIL)."""
+def _parallel_exp(a: np.ndarray) -> np.ndarray:
+    """exp(a) in place, row blocks on every core (numpy releases the GIL)."""
     blocks = np.array_split(np.arange(len(a)), WORKERS)
 
     def one(rows: np.ndarray) -> None:
         part = a[rows[0] : rows[-1] + 1]
-        np.multiply(part, factor, out=part)
         np.exp(part, out=part)
 
     list(_POOL.map(one, [b for b in blocks if len(b)]))
@@ -165,14 +165,17 @@ def _coarse(
     x2 = (x * x).sum(1)
     iterations = 0
     x32 = x.astype(np.float32)
+    x1 = np.hstack([np.ones((n, 1), np.float32), x32])
     while iterations < max_iterations:
         iterations += 1
-        # E-step: posterior of mixture component m for point n (float32: the heavy part)
-        k_mn = _parallel_exp(_sqdist(t.astype(np.float32), x32), np.float32(-0.5 / sigma2))
+        # E-step: posterior P_mn = k_mn / (sum_m k_mn + c), never stored: its sums come from
+        # one product with [1, X] / den (float32: the heavy part, three passes over M x N)
+        k_mn = _parallel_exp(_sqdist(t.astype(np.float32), x32, np.float32(-0.5 / sigma2)))
         c = (2 * np.pi * sigma2) ** (d / 2) * w / (1 - w) * m / n
-        den = k_mn.sum(0) + np.float32(c)
-        p = np.divide(k_mn, den, out=k_mn)
-        p1, pt1, px = p.sum(1, dtype=float), p.sum(0, dtype=float), (p @ x32).astype(float)
+        column = k_mn.sum(0)
+        inverse = np.float32(1.0) / (column + np.float32(c))
+        sums = (k_mn @ (x1 * inverse[:, None])).astype(float)
+        p1, px, pt1 = sums[:, 0], sums[:, 1:], (column * inverse).astype(float)
         np_ = p1.sum()
         # M-step (low-rank Woodbury): W = (dP G + s I)^-1 (PX - dP Y), s = lambda sigma^2
         s = lam * sigma2
