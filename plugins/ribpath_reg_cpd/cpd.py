@@ -213,12 +213,11 @@ def _fine(
     keep = vals >= FINE_MODES * vals.max()
     vals, vecs = vals[keep], vecs[:, keep]
     project = vecs / np.sqrt(vals)
-    phi = np.empty((m, len(vals)))
+    phi = np.empty((m, len(vals)), np.float32)  # float32: the M x K products
     for start in range(0, m, BLOCK):
         phi[start : start + BLOCK] = _gauss(y[start : start + BLOCK], centres, beta) @ project
     b = np.sqrt(vals)[:, None] * (vecs.T @ wgt)  # the coarse field, in these features
     t = y + phi @ b
-    phi32 = phi.astype(np.float32)
     tree_x = cKDTree(x)
     x2 = (x * x).sum(1)
     iterations = 0
@@ -236,10 +235,11 @@ def _fine(
         p1, pt1 = np.bincount(rows, p, minlength=m), np.bincount(cols, p, minlength=n)
         px = np.stack([np.bincount(rows, p * x[cols, j], minlength=m) for j in range(d)], 1)
         s = lam * sigma2
-        root = phi32 * np.sqrt(p1, dtype=np.float32)[:, None]  # float32: the heavy product
+        root = phi * np.sqrt(p1, dtype=np.float32)[:, None]
         gram = (root.T @ root).astype(float) + s * np.eye(len(vals))
-        b = np.linalg.solve(gram, phi.T @ (px - p1[:, None] * y))
-        t = y + phi @ b
+        rhs = phi.T @ (px - p1[:, None] * y).astype(np.float32)
+        b = np.linalg.solve(gram, rhs.astype(float))
+        t = y + phi @ b.astype(np.float32)
         old = sigma2
         sigma2 = float((pt1 @ x2 - 2.0 * np.sum(px * t) + p1 @ (t * t).sum(1)) / (p1.sum() * d))
         sigma2 = max(sigma2, 1e-10)
