@@ -39,6 +39,7 @@ from ribpath_cohort.benchmark import (
     prepare_patient,
     prepare_template,
 )
+from ribpath_path.transfer import UNSAFE
 
 SEGMENTATION = "usseg.ground-truth"
 
@@ -229,6 +230,17 @@ def main() -> None:
             f"| {m} | {means.mean():.2f} | {(means > 4).sum()} | {means.max():.2f} | "
             f"{len(off)} / {flagged} | {len(good)} / {alarms} |"
         )
+    print("\nunsafe by one flag alone (truly off / truly in the window):")
+    for m in methods:
+        alone: dict[str, list[int]] = {}
+        for r in results:
+            for w in r[m]["waypoints"]:
+                reasons = UNSAFE & set(w["flags"])
+                if w["safe"] is False and len(reasons) == 1:
+                    counts = alone.setdefault(reasons.pop(), [0, 0])
+                    counts[int(w.get("window") == "in")] += 1
+        line = ", ".join(f"{f} {c[0]} / {c[1]}" for f, c in sorted(alone.items()))
+        print(f"  {m}: {line or 'none'}")
     truth = [r["truth"] for r in results]
     best = np.mean([t["best_rigid_mm"] for t in truth])
     print(f"\nbest rigid fit to the true surfaces: {best:.2f} mm at the waypoints")

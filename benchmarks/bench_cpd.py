@@ -1,6 +1,6 @@
 """Non-rigid CPD: registration.cpd vs pycpd and probreg, same input, same machine, one run.
 
-    python benchmarks/bench_cpd.py [--points 1500] [--large 30000]
+    python benchmarks/bench_cpd.py [--points 1500] [--large 30000] [--repeats 3]
 
 Input: probreg's face-x -> face-y (23,728 points, rows correspond), ../shared/data/peers/.
 The peers run with their default parameters on a common subsample of ``--points`` rows (at the
@@ -10,7 +10,9 @@ subsamples only and move every row by the fitted field: 2,000 evenly spread poin
 cloud (a subsampled fit of the same clouds), and two random 2,000-row subsamples whose rows
 differ, as two scans' would. Errors: ``row``, the mean distance of each moved point to its
 corresponding fixed point; ``surface``, the mean distance of each moved point to the nearest
-point of the whole fixed cloud. ``--large`` also times ribpath at that many points per cloud.
+point of the whole fixed cloud. The subsample rows are timed ``--repeats`` times each, in turn,
+and give the median (the first call of each also loads its code). ``--large`` also times
+ribpath at that many points per cloud.
 ``--density 1500,4000,8000`` fits every point of subsamples of those sizes (no inner
 subsample), once with rows that correspond and once with rows that differ: how the row error
 depends on the density of the clouds rather than on the fit's own subsampling.
@@ -68,6 +70,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=1500)
     ap.add_argument("--large", type=int, default=30000)
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs on the subsample")
     ap.add_argument("--density", default="", help="comma-separated subsample sizes")
     args = ap.parse_args()
     x = np.loadtxt(PEERS / "probreg-face-x.txt")
@@ -89,13 +92,21 @@ def main() -> None:
         return fit(x), time.perf_counter() - t
 
     n = len(x)
-    results = []
-    moved, sec = ours(reg, xs, ys)
-    results.append(("ribpath registration.cpd", args.points, *err(moved, ys), sec))
-    moved, sec = pycpd_run(xs, ys)
-    results.append(("pycpd 2.0 DeformableRegistration", args.points, *err(moved, ys), sec))
-    moved, sec = probreg_run(xs, ys)
-    results.append(("probreg 0.3.8 registration_cpd nonrigid", args.points, *err(moved, ys), sec))
+    peers = {
+        "ribpath registration.cpd": lambda: ours(reg, xs, ys),
+        "pycpd 2.0 DeformableRegistration": lambda: pycpd_run(xs, ys),
+        "probreg 0.3.8 registration_cpd nonrigid": lambda: probreg_run(xs, ys),
+    }
+    times: dict[str, list[float]] = {name: [] for name in peers}
+    moved_by: dict[str, np.ndarray] = {}
+    for _ in range(max(args.repeats, 1)):  # in turn: a slow spell of the machine hits all alike
+        for name, run in peers.items():
+            moved_by[name], sec = run()
+            times[name].append(sec)
+    results = [
+        (name, args.points, *err(moved_by[name], ys), float(np.median(times[name])))
+        for name in peers
+    ]
     moved, sec = ours(reg, x, y)
     results.append(("ribpath registration.cpd, every point", n, *err(moved, y), sec))
     spread = params["max_points"]
