@@ -1,19 +1,22 @@
-"""The coarse alignment, and rigid ICP from it, on a real CT's cartilage: P_ct
+"""The coarse alignment, and registrations from it, on a real CT's cartilage: P_ct
 (``ct.labelmap``) onto posed copies of itself that name only their sides, as a compounded
 sweep does.
 
     ribpath run --template CT_DICOM --template-labels SEG.nii.gz --ct ct.labelmap -o out \
         --until ct_extraction
-    python benchmarks/bench_alignment_real.py out/scene/cartilage_points.vtp [--poses 6]
+    python benchmarks/bench_alignment_real.py out/scene/cartilage_points.vtp [--poses 6] \
+        [--methods registration.icp,registration.cpd]
 
 Each pose: any yaw, up to 15 degrees of tilt about the other two axes, up to 100 mm away; half
 the points kept, 0.5 mm noise. Printed: the mean distance of the aligned cartilage to its posed
-copy (mm) per pose, after the alignment and after ``registration.icp`` started from it.
+copy (mm) per pose, after the alignment and after each of ``--methods`` started from it, and
+each method's seconds.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 import pyvista as pv
@@ -27,6 +30,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cloud", help="P_ct of a real CT (.vtp with labels)")
     ap.add_argument("--poses", type=int, default=6)
+    ap.add_argument("--methods", default="registration.icp", help="comma-separated")
     a = ap.parse_args()
     ct = pv.read(a.cloud)
     names, lab = label_names(ct), np.asarray(ct.point_data["label"])
@@ -34,13 +38,14 @@ def main() -> None:
     side = np.array(
         [{"L": 1, "R": 2}.get(names[v][:1], 3) if names[v][1:].isdigit() else 3 for v in lab]
     )
-    registry = Registry(only={"ribpath_align", "ribpath_reg_icp"})
+    registry = Registry()
     method = registry.method("alignment.sternum-pca")
     params = registry.make_params(method, {}, "bench")
-    icp = registry.method("registration.icp")
-    icp_params = registry.make_params(icp, {}, "bench")
+    methods = {m: registry.method(m) for m in a.methods.split(",") if m}
+    method_params = {m: registry.make_params(r, {}, "bench") for m, r in methods.items()}
     print(f"{a.cloud}: {len(pts)} points, labels {sorted({names[v] for v in np.unique(lab)})}")
-    errors, icp_errors = [], []
+    errors: dict[str, list[float]] = {"alignment": [], **{m: [] for m in methods}}
+    seconds: dict[str, list[float]] = {m: [] for m in methods}
     for seed in range(a.poses):
         rng = np.random.default_rng(seed)
         tilt = rng.uniform(-15, 15, 2)
@@ -51,13 +56,22 @@ def main() -> None:
         fixed = labelled_points(posed, side[keep], {1: "left", 2: "right", 3: "sternum"})
         truth = turn.apply(pts) + shift
         out, _ = registry.run_method(method, {"moving": ct, "fixed": fixed}, params, "bench")
-        errors.append(float(np.linalg.norm(out["transform"].apply(pts) - truth, axis=1).mean()))
-        inputs = {"moving": ct, "fixed": fixed, "initial": out["transform"]}
-        reg, _ = registry.run_method(icp, inputs, icp_params, "bench")
-        icp_errors.append(float(np.linalg.norm(reg["transform"].apply(pts) - truth, axis=1).mean()))
-        print(f"pose {seed}: alignment {errors[-1]:.2f} mm, ICP {icp_errors[-1]:.2f} mm")
-    for name, e in (("alignment", errors), ("ICP", icp_errors)):
-        print(f"{name}: mean {np.mean(e):.2f} mm, max {np.max(e):.2f} mm over {a.poses} poses")
+        errors["alignment"].append(
+            float(np.linalg.norm(out["transform"].apply(pts) - truth, axis=1).mean())
+        )
+        for name, m in methods.items():
+            inputs = {"moving": ct, "fixed": fixed, "initial": out["transform"]}
+            start = time.perf_counter()
+            reg, _ = registry.run_method(m, inputs, method_params[name], "bench")
+            seconds[name].append(time.perf_counter() - start)
+            moved = reg["transform"].apply(pts)
+            errors[name].append(float(np.linalg.norm(moved - truth, axis=1).mean()))
+        line = ", ".join(f"{n} {e[-1]:.2f} mm" for n, e in errors.items())
+        print(f"pose {seed}: {line}")
+    for name, e in errors.items():
+        took = f", {np.median(seconds[name]):.1f} s" if name in seconds else ""
+        spread = f"mean {np.mean(e):.2f} mm, max {np.max(e):.2f} mm"
+        print(f"{name}: {spread} over {a.poses} poses{took}")
 
 
 if __name__ == "__main__":

@@ -112,6 +112,18 @@ def farthest_subsample(points: np.ndarray, count: int) -> np.ndarray:
     return np.sort(np.concatenate([first, extra]))
 
 
+def start_sigma2(y: np.ndarray, x: np.ndarray) -> float:
+    """The mixture's starting variance: the clouds' mean squared nearest-point distance, both
+    ways, per coordinate. Myronenko & Song start from the mean of all M x N squared distances,
+    a mixture as wide as the cloud that forgets how well the clouds already sit; CPD here
+    starts from the coarse alignment, and from that wide start it slid a real CT's cartilages
+    some 10 mm along themselves when the alignment had left 0.2 mm (benchmarks/
+    bench_alignment_real.py). Clouds far apart still start wide: their distances are large."""
+    near_y = cKDTree(x).query(y, workers=-1)[0]
+    near_x = cKDTree(y).query(x, workers=-1)[0]
+    return max(float((np.mean(near_y**2) + np.mean(near_x**2)) / 6.0), 1e-10)
+
+
 def cpd_nonrigid(
     moving: np.ndarray,
     fixed: np.ndarray,
@@ -134,7 +146,7 @@ def cpd_nonrigid(
     y = y_all[farthest_subsample(y_all, max_points)]
     x = x_all[farthest_subsample(x_all, max_points)]
     vals, vecs = leading_eigen(_gauss(y, y, beta), rank)
-    sigma2 = float(_sqdist(x, y).sum() / (3 * len(y) * len(x)))
+    sigma2 = start_sigma2(y, x)
     wgt, sigma2, iterations = _coarse(y, x, vals, vecs, sigma2, lam, w, max_iterations, tolerance)
     if len(y) < len(y_all) or len(x) < len(x_all):
         wgt, sigma2, more = _fine(

@@ -71,6 +71,20 @@ def test_clouds_over_max_points_are_fitted_on_every_point(registry):
     assert np.abs(out["transform"].apply(x) - moved).max() < 0.5  # the stored 8 mm grid: the fit
 
 
+def test_an_aligned_start_is_kept(registry):
+    """Two long curved arches (as a pair of costal cartilages) against a random half of their
+    own points with 0.5 mm noise: the clouds already sit on each other, and CPD must not slide
+    the arches along themselves (from a cloud-wide mixture it slid them 3.3 mm)."""
+    rng = np.random.default_rng(4)
+    t, side = rng.uniform(0, 1, 4000), rng.integers(0, 2, 4000) * 2 - 1
+    arches = np.column_stack([side * (20 + 80 * t), -15 * np.sin(np.pi * t), 30 * t**2])
+    arches += rng.normal(0, 2.0, arches.shape)
+    keep = rng.random(len(arches)) < 0.5
+    fixed = arches[keep] + rng.normal(0, 0.5, (keep.sum(), 3))
+    moved = np.asarray(_run(registry, arches, fixed)["moved"].points)
+    assert np.linalg.norm(moved - arches, axis=1).mean() < 0.5
+
+
 def test_face_peer_data_error_drops(registry):
     x = np.loadtxt(DATA / "face-x-every20.txt")
     y = np.loadtxt(DATA / "face-y-every20.txt")
