@@ -13,9 +13,6 @@ corresponding fixed point; ``surface``, the mean distance of each moved point to
 point of the whole fixed cloud. The subsample rows are timed ``--repeats`` times each, in turn,
 and give the median (the first call of each also loads its code). ``--large`` also times
 ribpath at that many points per cloud.
-``--density 1500,4000,8000`` fits every point of subsamples of those sizes (no inner
-subsample), once with rows that correspond and once with rows that differ: how the row error
-depends on the density of the clouds rather than on the fit's own subsampling.
 """
 
 from __future__ import annotations
@@ -71,7 +68,6 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=1500)
     ap.add_argument("--large", type=int, default=30000)
     ap.add_argument("--repeats", type=int, default=3, help="timed runs on the subsample")
-    ap.add_argument("--density", default="", help="comma-separated subsample sizes")
     args = ap.parse_args()
     x = np.loadtxt(PEERS / "probreg-face-x.txt")
     y = np.loadtxt(PEERS / "probreg-face-y.txt")
@@ -141,27 +137,6 @@ def main() -> None:
             f"ribpath at {args.large:,} <-> {args.large:,} points: {sec:.2f} s, "
             f"peak RSS {max(peak, before) / 1024:.0f} MiB"
         )
-    if args.density:
-        density_study(x, y, [int(v) for v in args.density.split(",")])
-
-
-def density_study(x: np.ndarray, y: np.ndarray, sizes: list[int]) -> None:
-    """Row error of a fit on every point of ``n``-row subsamples, rows corresponding or not;
-    the fitted field moves all rows of x."""
-    params = {k: getattr(CpdParams(), k) for k in CPD_ARGS}
-    print("| rows per cloud | rows correspond: subsample | all rows | rows differ: all rows | s |")
-    print("|---|---|---|---|---|")
-    for n in sizes:
-        rng = np.random.default_rng(0)
-        a, b = rng.choice(len(x), n, replace=False), rng.choice(len(x), n, replace=False)
-        t = time.perf_counter()
-        same = cpd_nonrigid(x[a], y[a], **{**params, "max_points": n})
-        other = cpd_nonrigid(x[a], y[b], **{**params, "max_points": n})
-        sec = time.perf_counter() - t
-        e_sub = np.linalg.norm(same(x[a]) - y[a], axis=1).mean()
-        e_all = np.linalg.norm(same(x) - y, axis=1).mean()
-        e_other = np.linalg.norm(other(x) - y, axis=1).mean()
-        print(f"| {n:,} | {e_sub:.3f} | {e_all:.3f} | {e_other:.3f} | {sec:.0f} |", flush=True)
 
 
 if __name__ == "__main__":
