@@ -12,7 +12,6 @@ on the wrong one), and the probe must look through the window.
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
 
 import numpy as np
@@ -49,43 +48,34 @@ def _members(
     return [(name, labels == value_of[name]) for name in wanted]
 
 
-LEVEL_NAME = re.compile(r"([LR])(\d+)")
+def _level_side(name: str) -> str:
+    """``R`` for a cartilage level name such as ``R3``, ``L`` for ``L4``; "" for any other."""
+    return name[:1] if name[:1] in ("L", "R") and name[1:].isdigit() else ""
 
 
-class LevelSupport:
-    """The patient's cartilage points that may support a template cartilage ``Sk``: those the
-    sweep named ``Sk`` and those of no named level; none named another level of that side."""
-
-    def __init__(self, points: np.ndarray | None, names: np.ndarray | None) -> None:
-        self.points, self.names = points, names
-        self.trees: dict[str, cKDTree | bool | None] = {}
-        self.sides = np.array(  # the side of each point named with a level, "" for the rest
-            [m[1] if (m := LEVEL_NAME.fullmatch(n)) else "" for n in names]
-            if names is not None
-            else [],
-            dtype=str,
-        )
-
-    def tree(self, cartilage: str | None) -> cKDTree | bool | None:
-        """The supporting points' tree; ``False`` where the patient names no level of that side
-        (no evidence either way)."""
-        found = LEVEL_NAME.fullmatch(cartilage or "")
-        if self.points is None or self.names is None or found is None:
-            return False
-        if cartilage not in self.trees:
-            other = (self.sides == found[1]) & (self.names != cartilage)
-            if not (self.sides == found[1]).any():
-                self.trees[cartilage] = False
-            else:
-                self.trees[cartilage] = cKDTree(self.points[~other]) if (~other).any() else None
-        return self.trees[cartilage]
-
-
-def _observed(points: np.ndarray, tree: cKDTree | None, within_mm: float) -> float:
-    """Share of ``points`` with a patient cartilage point within ``within_mm`` (0 for none)."""
+def _observed(
+    points: np.ndarray,
+    tree: cKDTree | None,
+    within_mm: float,
+    names: np.ndarray | None = None,
+    sides: np.ndarray | None = None,
+    cartilage: str | None = None,
+) -> tuple[float, float]:
+    """Share of ``points`` with a patient cartilage point within ``within_mm`` (0 for none),
+    and the share whose nearest such point may be ``cartilage``: named it, or named no level
+    of its side (``names``: each patient point's name, ``sides``: its ``_level_side``). Where
+    the patient names no level of that side the second share is the first: no evidence."""
     if tree is None or len(points) == 0:
-        return 0.0
-    return float(np.mean(np.isfinite(tree.query(points, distance_upper_bound=within_mm)[0])))
+        return 0.0, 0.0
+    dist, near = tree.query(points, distance_upper_bound=within_mm)
+    found = np.isfinite(dist)
+    share = float(found.mean())
+    side = _level_side(cartilage or "")
+    if names is None or sides is None or not side or not (sides == side).any():
+        return share, share
+    hit = near[found]
+    agrees = (names[hit] == cartilage) | (sides[hit] != side)
+    return share, float(agrees.sum() / len(points))
 
 
 def jacobian_det(warp: Callable[[np.ndarray], np.ndarray], at: np.ndarray, step: float) -> float:
@@ -120,7 +110,7 @@ def transfer(
     tree = cKDTree(template)
     patient_tree = cKDTree(patient) if patient is not None and len(patient) else None
     support_tree = cKDTree(cartilage) if cartilage is not None and len(cartilage) else None
-    levels = LevelSupport(cartilage, cartilage_names)
+    sides = None if cartilage_names is None else np.array([_level_side(n) for n in cartilage_names])
     out = []
     for w in path.waypoints:
         groups = _members(w, len(template), labels, names)
@@ -163,15 +153,12 @@ def transfer(
         if patient_tree is not None:
             support, level_support = 1.0, 1.0
             for name, g in groups:
-                seen = moved[idx[g[idx]]]
-                support = min(support, _observed(seen, support_tree, local.support_mm))
-                same_level = levels.tree(name)
-                if same_level is not False:
-                    level_support = min(
-                        level_support, _observed(seen, same_level, local.support_mm)
-                    )
+                seen, level = _observed(
+                    moved[idx[g[idx]]], support_tree, local.support_mm, cartilage_names, sides, name
+                )
+                support, level_support = min(support, seen), min(level_support, level)
             attrs["support"] = round(support, 4)
-            attrs["level_support"] = round(min(level_support, support), 4)
+            attrs["level_support"] = round(level_support, 4)
             if support < local.min_support:
                 flags.append("unsupported")
             elif level_support < local.min_support:
