@@ -7,7 +7,9 @@ third cartilage or the sternum does not pull the fit. The sphere grows when it h
 points. Each transferred waypoint is checked against the patient's cloud: both bounding
 cartilages must be observed near it (support), by the patient's points of the same level where
 the sweep names levels (a side registered a whole level off lands on observed cartilage, but
-on the wrong one), and the probe must look through the window.
+on the wrong one), and the probe must look through the window, with no observed bone in the
+(widened) beam under the central half of its aperture: the sweep sees a cartilage's front, and
+its unseen depth lies beside the bone it shows.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ UNSAFE = {
     "over_bone",
     "shadowed",
     "unbracketed",
+    "central_bone",
     "no_direction",
 }
 
@@ -177,6 +180,8 @@ def transfer(
                     flags.append("over_bone" if not win.centre_clear else "shadowed")
                 elif not win.bracketed:
                     flags.append("unbracketed")
+                elif win.clearance_mm < 0:  # P_us holds a cartilage's front, not its depth
+                    flags.append("central_bone")
             else:
                 flags.append("no_direction")
             safe = not (UNSAFE & set(flags))

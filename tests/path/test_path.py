@@ -173,6 +173,32 @@ def test_a_bad_transform_gets_every_waypoint_off_the_window_flagged(registry, su
     assert all(UNSAFE & set(w.attrs["flags"]) for w in unsafe)  # each says why
 
 
+def test_observed_bone_in_the_beam_beside_its_centre_line_flags_the_waypoint(registry, subject):
+    """A cartilage edge the sweep shows in the beam a few millimetres beside the probe's
+    centre line: too little of the aperture to count as a shadow, but the bone's unseen depth
+    lies there, so the waypoint is unsafe; the same edge outside the beam changes nothing."""
+    from ribpath_path.window import probe_frame
+
+    template, patient, truth_map = subject
+    face = swept_face(patient)
+    first = _transfer(registry, template, patient, truth_map)["waypoints"].waypoints[0]
+    frame = probe_frame(first.direction, np.asarray(first.attrs["aperture"]))
+    along = np.linspace(5.0, 7.0, 5)  # 2 mm of edge, 5-7 mm from the centre line
+    for offset, flagged in ((0.5, True), (12.0, False)):  # in the beam slab / well beside it
+        edge = first.position + np.outer(along, frame[0]) + offset * frame[1] + 6.0 * frame[2]
+        cloud = labelled_points(
+            np.concatenate([face.points, edge]),
+            np.concatenate(
+                [face.point_data["label"], np.full(len(edge), face.point_data["label"][0])]
+            ),
+            label_names(face),
+        )
+        w = _transfer(registry, template, patient, truth_map, cloud)["waypoints"].waypoints[0]
+        assert w.attrs["shadow"] <= 0.3 and w.attrs["centre_clear"]  # no shadow check fires
+        assert ("central_bone" in w.attrs["flags"]) is flagged, w.attrs
+        assert w.safe is not flagged
+
+
 def test_a_field_that_folds_over_flags_every_waypoint_it_turns_inside_out(registry, subject):
     template, patient, truth_map = subject
     mirror = np.diag([-1.0, 1.0, 1.0, 1.0])  # left-right turned inside out: det J = -1
