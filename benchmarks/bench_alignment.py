@@ -93,13 +93,17 @@ def _keys(surface: Any, mask: np.ndarray, mirror: bool = False) -> np.ndarray:
     return np.column_stack([100 * frac, 10 * np.cos(angle), 10 * np.sin(angle)])
 
 
-def true_pairs(a: Any, b: Any, left_right: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Matching points of two phantom true surfaces (same cartilage, fraction and angle); with
-    ``left_right``, of one surface's left cartilages and their mirror partners on the right."""
+def true_pairs(
+    a: Any, b: Any, left_right: bool = False, side: str = ""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Matching points of two phantom true surfaces (same cartilage, fraction and angle), of
+    every cartilage or of one ``side`` ("L", "R"); with ``left_right``, of one surface's left
+    cartilages and their mirror partners on the right."""
     na, nb = label_names(a), label_names(b)
+    side = "L" if left_right else side
     src, dst = [], []
     for value, name in na.items():
-        if not name[1:].isdigit() or (left_right and name[0] != "L"):
+        if not name[1:].isdigit() or (side and name[0] != side):
             continue
         partner = "R" + name[1:] if left_right else name
         match = [v for v, n in nb.items() if n == partner]
@@ -114,15 +118,25 @@ def true_pairs(a: Any, b: Any, left_right: bool = False) -> tuple[np.ndarray, np
 
 def truth_checks(template: Scene, patient: Scene, alignment: dict) -> dict[str, float]:
     """What the truth says of a pair: the waypoint error of the best rigid fit (least squares
-    on the matching points of the true surfaces), and how far (degrees) each of the alignment's
-    symmetry planes is from the plane the surface's left and right partners define."""
+    on the matching points of the true surfaces), of the best rigid fit of each side alone
+    (each side's waypoints by its own cartilages' fit: what an alignment per costal arch could
+    reach), and how far (degrees) each of the alignment's symmetry planes is from the plane the
+    surface's left and right partners define."""
     ta = template.get("template_gt_cartilage_surface").data
     pa = patient.get("gt_cartilage_surface").data
-    m = kabsch(*true_pairs(ta, pa))
     wt = {w.id: w.position for w in template.get("template_gt_waypoints").data.waypoints}
     wp = {w.id: w.position for w in patient.get("gt_waypoints").data.waypoints}
-    err = [np.linalg.norm(m[:3, :3] @ wt[k] + m[:3, 3] - wp[k]) for k in wt if k in wp]
-    out = {"best_rigid_mm": float(np.mean(err))}
+    out = {}
+    for key, sides in (("best_rigid_mm", ("",)), ("best_rigid_per_side_mm", ("L", "R"))):
+        err = []
+        for side in sides:
+            m = kabsch(*true_pairs(ta, pa, side=side))
+            err += [
+                np.linalg.norm(m[:3, :3] @ wt[k] + m[:3, 3] - wp[k])
+                for k in wt
+                if k in wp and k.startswith(side)
+            ]
+        out[key] = float(np.mean(err))
     for key, surface in (("template_plane", ta), ("patient_plane", pa)):
         if key in alignment:
             left, right = true_pairs(surface, surface, left_right=True)
@@ -243,7 +257,11 @@ def main() -> None:
         print(f"  {m}: {line or 'none'}")
     truth = [r["truth"] for r in results]
     best = np.mean([t["best_rigid_mm"] for t in truth])
-    print(f"\nbest rigid fit to the true surfaces: {best:.2f} mm at the waypoints")
+    sides = np.mean([t["best_rigid_per_side_mm"] for t in truth])
+    print(
+        f"\nbest rigid fit to the true surfaces: {best:.2f} mm at the waypoints, "
+        f"each side alone {sides:.2f}"
+    )
     for key in ("template_plane_deg", "patient_plane_deg"):
         values = [t[key] for t in truth if key in t]
         if values:
