@@ -188,7 +188,7 @@ def load_frames_folder(
             )
         mask = np.zeros_like(frame)
         if mask_path is not None:
-            stack = read(mask_path, spacing).frames
+            stack = img.flip(read(mask_path, spacing).frames)  # as its image is turned
             if len(stack) != len(img.frames):
                 raise DataError(
                     f"{mask_path}: {len(stack)} frames, its image has {len(img.frames)}"

@@ -1,13 +1,16 @@
 """``ribpath segment``: CUS-Net on B-mode frames that are not a tracked sweep.
 
 Reads PNG / JPEG (greyscale or colour), NRRD, MHA / MHD and DICOM files, each one frame or a
-stack of frames (a sweep without poses, or a 3D Slicer volume sequence). The pixel spacing
-comes from the file (ITK's spacing, DICOM's PixelSpacing) or ``--spacing``; without either the
-frame is taken to cover the training probe's field of view. Writes one mask per input on the
-input's own pixel grid (``<name>_mask.png`` for a frame, ``<name>_mask.nrrd`` for a stack,
-``<name>_mask.seq.nrrd`` for a Slicer volume sequence: a labelmap sequence; nonzero = bone of
-the frame's class: 1 cartilage, 2 rib, 3 sternum, 4 bone of unknown type) and, with ``--json``,
-the class and class probabilities of every frame.
+stack of frames (a sweep without poses, a 3D Slicer volume sequence, a PLUS recording). The
+pixel spacing comes from a PLUS configuration's calibration (``--config``), the file (ITK's
+spacing, DICOM's PixelSpacing) or ``--spacing``, in that order; without any the frame is taken
+to cover the training probe's field of view. A frame that would span more than any B-mode field
+of view is refused (a PLUS recording stores its pixels as 1 mm). PLUS recordings are turned to
+PLUS's MF orientation for the networks and their masks turned back. Writes one mask per input
+on the input's own pixel grid (``<name>_mask.png`` for a frame, ``<name>_mask.nrrd`` for a
+stack, ``<name>_mask.seq.nrrd`` for a Slicer volume sequence: a labelmap sequence; nonzero =
+bone of the frame's class: 1 cartilage, 2 rib, 3 sternum, 4 bone of unknown type) and, with
+``--json``, the class and class probabilities of every frame.
 """
 
 from __future__ import annotations
@@ -30,15 +33,29 @@ from . import slicer_sequence
 PICTURES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 
 
+# no B-mode field of view is this deep or wide: a frame that spans more at its stated spacing
+# has no real spacing (a PLUS recording stores its pixels as 1 mm, its scale in a calibration)
+MAX_FIELD_MM = 300.0
+
+
 @dataclass
 class Image:
-    """Frames (N, H, W) uint8 of one file, their spacing (x, y mm) or None, and the ITK image
-    the mask takes its geometry from (None for pictures)."""
+    """Frames (N, H, W) uint8 of one file, their spacing (x, y mm) or None, the ITK image the
+    mask takes its geometry from (None for pictures), and whether rows and columns were
+    flipped to put the transducer on the top row and the marked side at column 0 (a PLUS
+    recording's ``UltrasoundImageOrientation``), as the networks see frames."""
 
     path: Path
     frames: np.ndarray
     spacing: tuple[float, float] | None
     itk: Any = None
+    flips: tuple[bool, bool] = (False, False)
+
+    def flip(self, frames: np.ndarray) -> np.ndarray:
+        """Frames on the file's own pixel grid turned as this image's were (and back: a flip
+        undoes itself)."""
+        rows, cols = self.flips
+        return np.ascontiguousarray(frames[:, :: -1 if rows else 1, :: -1 if cols else 1])
 
 
 def _to_uint8(a: np.ndarray, path: Path) -> np.ndarray:
@@ -54,8 +71,23 @@ def _to_uint8(a: np.ndarray, path: Path) -> np.ndarray:
     )
 
 
-def read_image(path: Path, spacing: float | None) -> Image:
-    """One input file as greyscale frames."""
+def read_image(path: Path, spacing: float | None, config: Path | None = None) -> Image:
+    """One input file as greyscale frames, checked to span a plausible field of view."""
+    image = _read(path, spacing, config)
+    if image.spacing is not None:
+        h, w = image.frames.shape[1:]
+        deep, wide = h * image.spacing[1], w * image.spacing[0]
+        if max(deep, wide) > MAX_FIELD_MM:
+            raise DataError(
+                f"{path}: {w} x {h} pixels at {image.spacing[0]:g} x {image.spacing[1]:g} mm span "
+                f"{wide:.0f} x {deep:.0f} mm, more than any B-mode field of view "
+                f"({MAX_FIELD_MM:.0f} mm); a PLUS recording keeps its pixel size in the Image to "
+                "Probe calibration of its configuration: give that with --config"
+            )
+    return image
+
+
+def _read(path: Path, spacing: float | None, config: Path | None) -> Image:
     if not path.is_file():
         raise DataError(f"{path}: no such file")
     given = (spacing, spacing) if spacing else None
@@ -78,7 +110,10 @@ def read_image(path: Path, spacing: float | None) -> Image:
         raise DataError(f"{path}: not a readable image ({first})") from None
     if slicer_sequence.is_sequence(img):
         return Image(
-            path, _to_uint8(slicer_sequence.frames(img, path), path), _spacing(img, path), img
+            path,
+            _to_uint8(slicer_sequence.frames(img, path), path),
+            _spacing(img, path),
+            img,
         )
     if img.GetNumberOfComponentsPerPixel() in (3, 4):  # colour: luminance
         img = (
@@ -95,7 +130,39 @@ def read_image(path: Path, spacing: float | None) -> Image:
         raise DataError(f"{path}: expected a 2-D frame or a stack of frames, got {a.shape}")
     dicom_without = img.HasMetaDataKey("0008|0060") and not img.HasMetaDataKey("0028|0030")
     known = None if dicom_without else _spacing(img, path)
-    return Image(path, _to_uint8(a, path), known or given, img)
+    if config is not None:
+        known = _calibrated(config)
+    image = Image(path, _to_uint8(a, path), known or given, img, _plus_flips(img, path))
+    image.frames = image.flip(image.frames)
+    return image
+
+
+def _calibrated(config: Path) -> tuple[float, float]:
+    """Pixel spacing (x, y mm) from a PLUS configuration's Image to Probe calibration: the
+    lengths of its first two columns."""
+    from ribpath.plus import read_config
+
+    edges, _ = read_config(config)
+    if ("Image", "Probe") in edges:
+        m = edges[("Image", "Probe")]
+    elif ("Probe", "Image") in edges:
+        m = np.linalg.inv(edges[("Probe", "Image")])
+    else:
+        raise DataError(f"{config}: no ImageToProbe calibration in its CoordinateDefinitions")
+    return float(np.linalg.norm(m[:3, 0])), float(np.linalg.norm(m[:3, 1]))
+
+
+def _plus_flips(img: Any, path: Path) -> tuple[bool, bool]:
+    """(rows, columns) to flip to bring a PLUS recording to MF orientation (PLUS's
+    ``UltrasoundImageOrientation``: M/U marked side at the first/last column, F/N far from
+    the transducer at the last/first row); nothing for other files."""
+    key = "UltrasoundImageOrientation"
+    if not img.HasMetaDataKey(key):
+        return False, False
+    code = img.GetMetaData(key).strip().upper()
+    if len(code) < 2 or code[0] not in "MU" or code[1] not in "FN":
+        raise DataError(f"{path}: unknown UltrasoundImageOrientation {code!r}")
+    return code[1] == "N", code[0] == "U"
 
 
 def _spacing(img: Any, path: Path) -> tuple[float, float]:
@@ -145,7 +212,8 @@ def command(args: argparse.Namespace, registry: Any) -> int:
 
     if args.spacing is not None and not (np.isfinite(args.spacing) and args.spacing > 0):
         raise DataError(f"--spacing: must be a positive number of mm per pixel, got {args.spacing}")
-    images = [read_image(Path(p), args.spacing) for p in args.images]
+    config = Path(args.config) if args.config else None
+    images = [read_image(Path(p), args.spacing, config) for p in args.images]
     stems = [i.path.name.split(".")[0] for i in images]
     if len(set(stems)) != len(stems):
         raise DataError("inputs: two files share a name; their masks would overwrite each other")
@@ -156,7 +224,7 @@ def command(args: argparse.Namespace, registry: Any) -> int:
     rows = []
     for image in images:
         seg = net.segment(image.frames, spacing=image.spacing)
-        target = write_mask(image, seg.masks, out)
+        target = write_mask(image, image.flip(seg.masks), out)
         for k in range(len(image.frames)):
             rows.append(
                 {
@@ -187,6 +255,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=["usseg.cusnet", "usseg.unet"], default="usseg.cusnet")
     p.add_argument("--weights", default="", help="weights folder ('' = the shipped ones)")
     p.add_argument(
-        "--spacing", type=float, help="mm per pixel, for files that do not say (PNG, JPEG)"
+        "--spacing",
+        type=float,
+        help="mm per pixel, for files that do not say (PNG, JPEG)",
+    )
+    p.add_argument(
+        "--config",
+        metavar="XML",
+        help="PLUS configuration of a PLUS recording: its Image to Probe calibration gives "
+        "the pixel spacing",
     )
     p.add_argument("--json", help="write every frame's class and probabilities here")

@@ -141,6 +141,52 @@ def test_segment_reads_a_slicer_volume_sequence_and_writes_a_labelmap_sequence(
     assert (masks[0] == 1).sum() > 100 and (masks[1] == 2).any() and not (masks[1] == 1).any()
 
 
+def _plus_recording(path: Path, frames: np.ndarray, orientation: str) -> None:
+    """Frames (in MF orientation) written as PLUS writes a recording: pixels as 1 mm, the
+    frames turned to ``orientation``, a per-frame pose."""
+    turned = frames[:, :: -1 if orientation[1] == "N" else 1, :: -1 if orientation[0] == "U" else 1]
+    img = sitk.GetImageFromArray(np.ascontiguousarray(turned))
+    img.SetMetaData("UltrasoundImageOrientation", orientation + "A")
+    for k in range(len(frames)):
+        img.SetMetaData(
+            f"Seq_Frame{k:04d}_ProbeToTrackerTransform", "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1"
+        )
+    sitk.WriteImage(img, str(path), useCompression=True)
+
+
+def test_segment_reads_a_plus_recording_with_its_calibration(phantom_frames, tmp_path, capsys):
+    """A PLUS recording says 1 mm per pixel: without its configuration the frames would span
+    metres and are refused; with it they take the calibration's pixel size, are turned to MF
+    for the networks, and their masks come back on the file's own grid (a recording written
+    upside down and mirrored gets the same masks, turned)."""
+    k = int(np.flatnonzero(phantom_frames.classes == CLASSES.index("cartilage"))[0])
+    frames = np.tile(phantom_frames.images[k : k + 2], (1, 2, 2))  # 400 px: over 300 mm at 1 mm
+    sx, sy = phantom_frames.spacing
+    config = tmp_path / "PlusDeviceSet.xml"
+    config.write_text(
+        '<PlusConfiguration version="2.1"><CoordinateDefinitions><Transform From="Image" '
+        f'To="Probe" Matrix="0 {sy} 0 0  {sx} 0 0 0  0 0 {sx} 0  0 0 0 1"/>'
+        "</CoordinateDefinitions></PlusConfiguration>",
+        encoding="utf-8",
+    )
+    _plus_recording(tmp_path / "mf.igs.mha", frames, "MF")
+    _plus_recording(tmp_path / "un.igs.mha", frames, "UN")
+    out = tmp_path / "out"
+    assert main(["segment", str(tmp_path / "mf.igs.mha"), "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "mf.igs.mha" in err and "--config" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()  # refused before anything was written
+    args = ["-o", str(out), "--config", str(config), "--json", str(tmp_path / "s.json")]
+    assert main(["segment", str(tmp_path / "mf.igs.mha"), str(tmp_path / "un.igs.mha"), *args]) == 0
+    doc = json.loads((tmp_path / "s.json").read_text(encoding="utf-8"))
+    assert doc["frames"][0]["spacing_mm"] == pytest.approx([sx, sy])
+    mf = sitk.GetArrayFromImage(sitk.ReadImage(str(out / "mf_mask.nrrd")))
+    un = sitk.GetArrayFromImage(sitk.ReadImage(str(out / "un_mask.nrrd")))
+    assert (mf > 0).any()
+    np.testing.assert_array_equal(un, mf[:, ::-1, ::-1])
+    assert [r["class"] for r in doc["frames"][:2]] == [r["class"] for r in doc["frames"][2:]]
+
+
 def test_segment_refuses_bad_inputs(tmp_path, capsys) -> None:
     (tmp_path / "bad.png").write_bytes(b"not a picture")
     assert main(["segment", str(tmp_path / "bad.png"), "-o", str(tmp_path / "o")]) == 1
