@@ -110,10 +110,7 @@ def _read(path: Path, spacing: float | None, config: Path | None) -> Image:
         raise DataError(f"{path}: not a readable image ({first})") from None
     if slicer_sequence.is_sequence(img):
         return Image(
-            path,
-            _to_uint8(slicer_sequence.frames(img, path), path),
-            _spacing(img, path),
-            img,
+            path, _to_uint8(slicer_sequence.frames(img, path), path), _spacing(img, path), img
         )
     if img.GetNumberOfComponentsPerPixel() in (3, 4):  # colour: luminance
         img = (
@@ -255,9 +252,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=["usseg.cusnet", "usseg.unet"], default="usseg.cusnet")
     p.add_argument("--weights", default="", help="weights folder ('' = the shipped ones)")
     p.add_argument(
-        "--spacing",
-        type=float,
-        help="mm per pixel, for files that do not say (PNG, JPEG)",
+        "--spacing", type=float, help="mm per pixel, for files that do not say (PNG, JPEG)"
     )
     p.add_argument(
         "--config",
