@@ -258,6 +258,29 @@ def usseg() -> None:
     (HERE / "images" / "usseg-vae.png").write_bytes(vae_examples(*result["examples"][:3]))
 
 
+def usseg_plus() -> None:
+    """CUS-Net on the shared real PLUS recording (a spine phantom), as `ribpath segment` reads
+    it with its configuration."""
+    from types import SimpleNamespace
+
+    from ribpath.vocabulary import FRAME_CLASSES
+    from ribpath_usseg.cusnet import CusNet
+    from ribpath_usseg.figures import overlay_frames
+    from ribpath_usseg.single import read_image
+
+    us = REAL_CT.parent / "us"
+    image = read_image(
+        us / "SpinePhantomFreehand.igs.mha",
+        None,
+        us / "PlusDeviceSet_SpinePhantomFreehandReconstructionOnly.xml",
+    )
+    seg = CusNet().segment(image.frames, spacing=image.spacing)
+    frames = SimpleNamespace(frames=image.frames, spacing=image.spacing, n_frames=len(seg.masks))
+    names = {"frame_class": [FRAME_CLASSES[int(c)] for c in seg.classes]}
+    png = overlay_frames(frames, SimpleNamespace(frames=seg.masks), names, count=4)
+    (HERE / "images" / "usseg-plus.png").write_bytes(png)
+
+
 def compounding() -> None:
     """P_us from true masks over the patient's true cartilage surface, and volume slices."""
     from ribpath.render.views import render_3d
@@ -353,6 +376,7 @@ FIGURES = {
     "phantom": phantom,
     "simulator": simulator,
     "usseg": usseg,
+    "usseg-plus": usseg_plus,
     "compounding": compounding,
     "dense-graph": dense_graph,
 }
