@@ -146,6 +146,53 @@ def truth_checks(template: Scene, patient: Scene, alignment: dict) -> dict[str, 
     return out
 
 
+def _side(poly: Any, side: str) -> np.ndarray:
+    """Which points of a cloud belong to costal arch ``side`` ("L", "R"): cartilages 2-5 of
+    that side, or the side's name where the cloud names only sides."""
+    names = label_names(poly)
+    whole = {"L": "left", "R": "right"}[side]
+    keep = [
+        v
+        for v, n in names.items()
+        if n == whole or (n[:1] == side and n[1:].isdigit() and 2 <= int(n[1:]) <= 5)
+    ]
+    return np.isin(np.asarray(poly.point_data["label"]), keep)
+
+
+def per_side_icp(scene: Scene, matrix: np.ndarray) -> dict[str, float]:
+    """A diagnosis for an alignment per costal arch: the planned waypoints moved by the
+    alignment ``matrix`` itself, and by each side's own rigid fit from it (open3d ICP of the
+    sweep's side onto the template's, pairs within 8 then 4 mm, inverted), scored against the
+    patient's true waypoints (mm)."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+
+    def cloud(points: np.ndarray) -> Any:
+        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
+
+    template, sweep = scene.get("cartilage_points").data, scene.get("us_points").data
+    planned = scene.get("template_waypoints").data.waypoints
+    truth = {w.id: w.position for w in scene.get("gt_waypoints").data.waypoints}
+    whole, sides = [], []
+    for side in "LR":
+        fit = np.linalg.inv(matrix)
+        source = cloud(np.asarray(sweep.points)[_side(sweep, side)])
+        target = cloud(np.asarray(template.points)[_side(template, side)])
+        for reach in (8.0, 4.0):
+            fit = reg.registration_icp(
+                source, target, reach, fit, reg.TransformationEstimationPointToPoint()
+            ).transformation
+        own = np.linalg.inv(fit)
+        for w in planned:
+            if w.id.startswith(side) and w.id in truth:
+                whole.append(
+                    np.linalg.norm(matrix[:3, :3] @ w.position + matrix[:3, 3] - truth[w.id])
+                )
+                sides.append(np.linalg.norm(own[:3, :3] @ w.position + own[:3, 3] - truth[w.id]))
+    return {"alignment_rigid_mm": float(np.mean(whole)), "per_side_icp_mm": float(np.mean(sides))}
+
+
 def run_pair(
     registry: Registry,
     template: Scene,
@@ -162,6 +209,7 @@ def run_pair(
     record = Runner(registry, PipelineConfig(name="pair", steps=align)).run(scene)[0]
     out: dict[str, Any] = {"alignment": jsonable(record.diagnostics)}
     out["truth"] = truth_checks(template, patient, out["alignment"])
+    out["truth"].update(per_side_icp(scene, scene.get("alignment").data.matrix))
     for method in methods:
         run = Scene(list(scene))
         swap = {} if method == ALIGNMENT_ONLY else {"registration": method}
@@ -261,6 +309,12 @@ def main() -> None:
     print(
         f"\nbest rigid fit to the true surfaces: {best:.2f} mm at the waypoints, "
         f"each side alone {sides:.2f}"
+    )
+    moved = np.mean([t["alignment_rigid_mm"] for t in truth])
+    refit = [t["per_side_icp_mm"] for t in truth]
+    print(
+        f"planned waypoints moved by the alignment itself: {moved:.2f} mm; by each side's own "
+        f"rigid ICP from it: {np.mean(refit):.2f} (max pair {max(refit):.2f})"
     )
     for key in ("template_plane_deg", "patient_plane_deg"):
         values = [t[key] for t in truth if key in t]
