@@ -187,16 +187,20 @@ def read_config(path: FsPath) -> tuple[dict[tuple[str, str], np.ndarray], ET.Ele
     return fixed, root.find(".//VolumeReconstruction")
 
 
-def _orient(frames: np.ndarray, orientation: str, path: FsPath) -> np.ndarray:
-    """Frames turned to MF (marked side at column 0, far from the transducer at the last row)."""
-    code = (orientation or "MF").upper()
+def orientation_flips(orientation: str, path: FsPath) -> tuple[bool, bool]:
+    """Whether rows and columns must be flipped to turn frames of a PLUS
+    ``UltrasoundImageOrientation`` (M/U: marked side at the first/last column; F/N: far from
+    the transducer at the last/first row) to MF."""
+    code = (orientation or "MF").strip().upper()
     if len(code) < 2 or code[0] not in "MU" or code[1] not in "FN":
         raise SceneError(f"{path}: unknown UltrasoundImageOrientation {orientation!r}")
-    if code[0] == "U":
-        frames = frames[:, :, ::-1]
-    if code[1] == "N":
-        frames = frames[:, ::-1, :]
-    return np.ascontiguousarray(frames)
+    return code[1] == "N", code[0] == "U"
+
+
+def _orient(frames: np.ndarray, orientation: str, path: FsPath) -> np.ndarray:
+    """Frames turned to MF (marked side at column 0, far from the transducer at the last row)."""
+    rows, cols = orientation_flips(orientation, path)
+    return np.ascontiguousarray(frames[:, :: -1 if rows else 1, :: -1 if cols else 1])
 
 
 def _chain(edges: dict[tuple[str, str], np.ndarray], start: str, goal: str):

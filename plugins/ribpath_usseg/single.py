@@ -150,16 +150,14 @@ def _calibrated(config: Path) -> tuple[float, float]:
 
 
 def _plus_flips(img: Any, path: Path) -> tuple[bool, bool]:
-    """(rows, columns) to flip to bring a PLUS recording to MF orientation (PLUS's
-    ``UltrasoundImageOrientation``: M/U marked side at the first/last column, F/N far from
-    the transducer at the last/first row); nothing for other files."""
+    """The flips that bring a PLUS recording (its ``UltrasoundImageOrientation``) to MF;
+    none for other files."""
+    from ribpath.plus import orientation_flips
+
     key = "UltrasoundImageOrientation"
-    if not img.HasMetaDataKey(key):
-        return False, False
-    code = img.GetMetaData(key).strip().upper()
-    if len(code) < 2 or code[0] not in "MU" or code[1] not in "FN":
-        raise DataError(f"{path}: unknown UltrasoundImageOrientation {code!r}")
-    return code[1] == "N", code[0] == "U"
+    return (
+        orientation_flips(img.GetMetaData(key), path) if img.HasMetaDataKey(key) else (False, False)
+    )
 
 
 def _spacing(img: Any, path: Path) -> tuple[float, float]:
