@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 from ribpath.geometry import kabsch
 from ribpath.pipeline import PipelineConfig, Runner, apply_overrides, jsonable, load_pipeline
 from ribpath.registry import Registry
-from ribpath.scene import LinearTransform, Node, Scene, label_names
+from ribpath.scene import Node, Scene, label_names
 from ribpath_cohort.benchmark import (
     ALIGNMENT_ONLY,
     PAIR_STAGES,
@@ -146,47 +146,6 @@ def truth_checks(template: Scene, patient: Scene, alignment: dict) -> dict[str, 
     return out
 
 
-def _side(poly: Any, side: str) -> np.ndarray:
-    """Which points of a cloud belong to costal arch ``side`` ("L", "R"): cartilages 2-5 of
-    that side, or the side's name where the cloud names only sides."""
-    names = label_names(poly)
-    whole = {"L": "left", "R": "right"}[side]
-    keep = [
-        v
-        for v, n in names.items()
-        if n == whole or (n[:1] == side and n[1:].isdigit() and 2 <= int(n[1:]) <= 5)
-    ]
-    return np.isin(np.asarray(poly.point_data["label"]), keep)
-
-
-def per_side_icp(registry: Registry, scene: Scene, matrix: np.ndarray) -> dict[str, float]:
-    """A diagnosis for an alignment per costal arch: the planned waypoints moved by the
-    alignment ``matrix`` itself, and by each side's own `registration.icp` fit from it (the
-    sweep's side onto the template's, pairs within 8 then 4 mm), scored against the patient's
-    true waypoints (mm)."""
-    import pyvista as pv
-
-    icp = registry.method("registration.icp")
-    template, sweep = scene.get("cartilage_points").data, scene.get("us_points").data
-    planned = scene.get("template_waypoints").data.waypoints
-    truth = {w.id: w.position for w in scene.get("gt_waypoints").data.waypoints}
-    whole, sides = [], []
-    for side in "LR":
-        inputs = {
-            "moving": pv.PolyData(np.asarray(template.points)[_side(template, side)]),
-            "fixed": pv.PolyData(np.asarray(sweep.points)[_side(sweep, side)]),
-            "initial": LinearTransform(matrix),
-        }
-        for reach in (8.0, 4.0):
-            params = registry.make_params(icp, {"max_correspondence_mm": reach}, "bench")
-            inputs["initial"] = registry.run_method(icp, inputs, params, "bench")[0]["transform"]
-        for w in planned:
-            if w.id.startswith(side) and w.id in truth:
-                for out, m in ((whole, LinearTransform(matrix)), (sides, inputs["initial"])):
-                    out.append(np.linalg.norm(m.apply(w.position[None])[0] - truth[w.id]))
-    return {"alignment_rigid_mm": float(np.mean(whole)), "per_side_icp_mm": float(np.mean(sides))}
-
-
 def run_pair(
     registry: Registry,
     template: Scene,
@@ -203,7 +162,6 @@ def run_pair(
     record = Runner(registry, PipelineConfig(name="pair", steps=align)).run(scene)[0]
     out: dict[str, Any] = {"alignment": jsonable(record.diagnostics)}
     out["truth"] = truth_checks(template, patient, out["alignment"])
-    out["truth"].update(per_side_icp(registry, scene, scene.get("alignment").data.matrix))
     for method in methods:
         run = Scene(list(scene))
         swap = {} if method == ALIGNMENT_ONLY else {"registration": method}
@@ -303,12 +261,6 @@ def main() -> None:
     print(
         f"\nbest rigid fit to the true surfaces: {best:.2f} mm at the waypoints, "
         f"each side alone {sides:.2f}"
-    )
-    moved = np.mean([t["alignment_rigid_mm"] for t in truth])
-    refit = [t["per_side_icp_mm"] for t in truth]
-    print(
-        f"planned waypoints moved by the alignment itself: {moved:.2f} mm; by each side's own "
-        f"registration.icp from it: {np.mean(refit):.2f} (max pair {max(refit):.2f})"
     )
     for key in ("template_plane_deg", "patient_plane_deg"):
         values = [t[key] for t in truth if key in t]

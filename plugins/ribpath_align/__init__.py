@@ -1,4 +1,4 @@
-"""Coarse rigid alignment of the template cloud onto the patient cloud: ``alignment.sternum-pca``.
+"""Coarse alignment of the template cloud onto the patient cloud: ``alignment.sternum-pca``.
 
 Each cloud (cartilages 2-5 and the sternum beside them) gets a frame on its own plane of
 left-right symmetry, found by fitting the cloud's mirror image back onto it, left side onto
@@ -17,7 +17,10 @@ followed) pairs only within that part, in the fit and in the score, so a fit a l
 no partners; no centroid decides, since a sweep's coverage
 (how much of cartilages 1 and 6 it crossed, how long its lines ran) moves a part's centroid by
 up to a cartilage level. The best is also started half a level off; the six best starts go
-on with pairs reaching 1 and 0.5 ``gate_mm``, and the best of those wins.
+on with pairs reaching 1 and 0.5 ``gate_mm``, and the best of those wins. Where both clouds
+name their sides, each costal arch is then refitted on its own from that whole-chest fit and
+the two motions blend across the midline (``sides.py``): the transform is then a displacement
+field, since two people's arches differ by more than one rigid motion can take up.
 Every registration method starts from it, so the patient may lie at any pose under the robot.
 
 This module declares the methods; their code loads from ``method.py`` when one runs.
@@ -48,6 +51,16 @@ class AlignParams(Params):
         "plane and along the chest (eight starts; 0: none), about half a cartilage level",
     )
     max_points: int = Field(4000, ge=100, le=100_000, description="points per cloud used")
+    per_side: bool = Field(
+        True,
+        description="refit each costal arch from the whole-chest fit and blend the two across "
+        "the midline (a displacement field) where both clouds name their sides; off: one rigid "
+        "transform",
+    )
+    blend_mm: float = Field(
+        15.0, gt=0, le=100, description="width over which the two arches' motions blend"
+    )
+    grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
 
 
 @hookimpl

@@ -8,9 +8,10 @@ from typing import Any
 import numpy as np
 
 from ribpath.branches import SIDES
-from ribpath.geometry import check_cloud, pca_frame
-from ribpath.scene import LinearTransform, label_names
+from ribpath.geometry import check_cloud, field_bounds, pca_frame
+from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
 from ribpath_align import AlignParams
+from ribpath_align.sides import Blend, side_fits
 from ribpath_align.symmetry import (
     STERNUM,
     Partners,
@@ -140,7 +141,8 @@ def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
-    """The rigid transform that lands the template cloud on the patient cloud."""
+    """The transform that lands the template cloud on the patient cloud: the whole-chest rigid
+    fit, or, where both clouds name their sides, each arch's own fit from it, blended."""
     moving_poly, fixed_poly = inputs["moving"], inputs["fixed"]
     check_cloud(np.asarray(moving_poly.points, float), "moving", 10)
     check_cloud(np.asarray(fixed_poly.points, float), "fixed", 10)
@@ -186,10 +188,32 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     rough.sort(key=lambda r: -r[0][0])
     fits = [(refine(hypotheses[i], fit[2], fine), i) for fit, i in rough[:REFINED]]
     best, k = max(fits, key=lambda f: f[0][0])
-    transform = LinearTransform(best[1])
+    transform: LinearTransform | DisplacementFieldTransform = LinearTransform(best[1])
+    moved = _apply(best[1], a)
+    sides = p.per_side and side_fits(moved, parts_a, b, parts_b, fine, p.icp_iterations)
+    shifts_mm, coverage = {}, {}
+    if sides:
+        wa = hypotheses[k][0]  # the template's frame: its first axis points left
+        normal = wa[:3, 0]
+        blend = Blend(
+            sides[1] @ best[1], sides[-1] @ best[1], normal, normal @ wa[:3, 3], p.blend_mm
+        )
+        transform = DisplacementFieldTransform.from_function(
+            blend, *field_bounds(np.asarray(moving_poly.points, float)), p.grid_mm, blend.native()
+        )
+        seen = Partners(b, parts_b).query(moved, parts_a, p.gate_mm)[0] < np.inf
+        for side, name in ((1, "left"), (-1, "right")):
+            own = side_of(parts_a) == side
+            pts = moved[own]
+            shifts_mm[name] = float(np.linalg.norm(_apply(sides[side], pts) - pts, axis=1).mean())
+            coverage[name] = float(seen[own].mean())
     return {
         "transform": transform,
         "diagnostics": {
+            # how far each side's own fit moved its cartilages from the whole-chest fit (mm)
+            "side_shift_mm": shifts_mm,
+            # the share of each side's template points with a patient partner within gate_mm
+            "side_coverage": coverage,
             "score": best[0],
             "hypotheses": len(hypotheses),
             "shifted_starts": len(rough) - len(hypotheses),

@@ -31,6 +31,13 @@ def check_clouds(moving: np.ndarray, fixed: np.ndarray) -> str:
     return ""
 
 
+def _native_start(initial: Any) -> dict[str, np.ndarray]:
+    """The start's own record, so the field's ``native`` reproduces the whole map."""
+    if isinstance(initial, LinearTransform):
+        return {"initial": initial.matrix}
+    return {f"initial.{k}": v for k, v in getattr(initial, "native", {}).items()}
+
+
 def run_cpd(inputs: Mapping[str, Any], p: CpdParams) -> dict[str, Any]:
     """Register ``moving`` onto ``fixed`` non-rigidly, starting from ``initial`` when given."""
     initial = inputs.get("initial") or LinearTransform.identity()
@@ -52,7 +59,7 @@ def run_cpd(inputs: Mapping[str, Any], p: CpdParams) -> dict[str, Any]:
             upper,
             p.grid_mm,
             native={
-                "initial": initial.matrix if hasattr(initial, "matrix") else np.eye(4),
+                **_native_start(initial),
                 "centre": fit.centre,
                 "scale": np.array(fit.scale),
                 "basis": fit.basis,

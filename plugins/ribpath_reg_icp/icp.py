@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import open3d as o3d
 
-from ribpath.scene import LinearTransform
+from ribpath.scene import LinearTransform, nearest_rigid
 from ribpath_reg_icp import IcpParams
 
 reg = o3d.pipelines.registration
@@ -37,7 +37,8 @@ def run_icp(inputs: Mapping[str, Any], p: IcpParams) -> dict[str, Any]:
             f"ICP needs at least 3 points per cloud (moving {moving.n_points}, "
             f"fixed {fixed.n_points})"
         )
-    initial = inputs.get("initial") or LinearTransform.identity()
+    # a rigid fit starts from the rigid motion nearest a non-rigid start (a per-side alignment)
+    initial = nearest_rigid(inputs.get("initial") or LinearTransform.identity(), moving.points)
     source, target = _cloud(fixed.points), _cloud(moving.points)
     kernel = _kernel(p)
     if p.estimation == "point_to_plane":

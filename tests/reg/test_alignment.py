@@ -135,3 +135,42 @@ def test_a_partial_sweep_whose_lines_named_their_spaces_is_aligned_at_its_level(
     pts = np.asarray(moving.points)
     off = np.linalg.norm(t.apply(pts) - (pts @ truth[:3, :3].T + truth[:3, 3]), axis=1)
     assert off.mean() < 8.0, off.mean()
+
+
+def _as_sweep_names(surface: pv.PolyData, points: np.ndarray) -> pv.PolyData:
+    """``points`` (the surface's, moved) named by side as a compounded cloud names them."""
+    names = label_names(surface)
+    sides = [{"L": 1, "R": 2}.get(names[v][0], 3) for v in surface.point_data["label"]]
+    return labelled_points(points, np.array(sides), {1: "left", 2: "right", 3: "sternum"})
+
+
+@pytest.mark.parametrize("side", ["L", "R"])
+def test_an_arch_that_sits_apart_from_the_other_is_fitted_on_its_own(registry, side):
+    """A patient whose one costal arch is swung 10 degrees about the sternum against the
+    template's (a wider costal angle on that side), at any pose: no rigid motion fits both
+    arches, the alignment per arch does, the sternum between them included."""
+    from tests.conftest import rotation
+
+    template = run_source(registry, "phantom.template", {"seed": 40, "spacing_mm": 4.0})
+    surface = template.get("gt_cartilage_surface").data
+    pts = np.asarray(surface.points, float)
+    names = label_names(surface)
+    arch = np.array([names[v][0] == side for v in surface.point_data["label"]])
+    sternum = np.array([names[v] == "sternum" for v in surface.point_data["label"]])
+    hinge = pts[sternum].mean(axis=0)
+    turn = rotation(0, 0, 10 if side == "L" else -10)
+    bent = pts.copy()
+    bent[arch] = (pts[arch] - hinge) @ turn.T + hinge
+    pose = rotation(5, -8, 30)
+    patient = bent @ pose.T + [20.0, -10.0, 15.0]
+    fixed = _as_sweep_names(surface, patient)
+    errors = {}
+    for per_side in (True, False):
+        m = registry.method("alignment.sternum-pca")
+        params = registry.make_params(m, {"per_side": per_side}, "t")
+        out, _ = registry.run_method(m, {"moving": surface, "fixed": fixed}, params, "t")
+        errors[per_side] = np.linalg.norm(out["transform"].apply(pts) - patient, axis=1)
+    assert errors[True].mean() < 0.6, errors[True].mean()
+    assert errors[True][arch].mean() < 0.5, errors[True][arch].mean()
+    assert errors[True][sternum].mean() < 0.6 * errors[False][sternum].mean()
+    assert errors[False].mean() > 2 * errors[True].mean(), errors[False].mean()

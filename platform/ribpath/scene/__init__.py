@@ -13,7 +13,12 @@ from ribpath.scene.data import (
 from ribpath.scene.node import FRAMES, KINDS, Node, Provenance
 from ribpath.scene.scene import Scene
 from ribpath.scene.storage import read_sequence_metafile, same_data
-from ribpath.scene.transforms import DisplacementFieldTransform, LinearTransform, Transform
+from ribpath.scene.transforms import (
+    DisplacementFieldTransform,
+    LinearTransform,
+    Transform,
+    nearest_rigid,
+)
 
 __all__ = [
     "FRAMES",
@@ -31,6 +36,7 @@ __all__ = [
     "label_names",
     "labelled_points",
     "labelmap_names",
+    "nearest_rigid",
     "point_labels",
     "read_sequence_metafile",
     "same_data",

@@ -12,6 +12,7 @@ import SimpleITK as sitk
 from scipy import ndimage
 
 from ribpath.errors import DataError
+from ribpath.geometry import kabsch
 
 MAX_FIELD_NODES = 2_000_000  # a sampled field holds at most this many grid nodes (~50 MB)
 
@@ -73,6 +74,16 @@ class LinearTransform:
         center = np.array(tx.GetCenter()) if hasattr(tx, "GetCenter") else np.zeros(3)
         m[:3, 3] = np.array(tx.GetTranslation()) + center - m[:3, :3] @ center
         return cls(m)
+
+
+def nearest_rigid(transform: Transform, points: np.ndarray) -> LinearTransform:
+    """``transform`` itself where it is linear; otherwise the rigid motion that lands
+    ``points`` closest to where ``transform`` maps them (a rigid method's start from a
+    non-rigid one)."""
+    if isinstance(transform, LinearTransform):
+        return transform
+    pts = _as_points(points)
+    return LinearTransform(kabsch(pts, np.asarray(transform.apply(pts), float)))
 
 
 class DisplacementFieldTransform:
