@@ -4,8 +4,9 @@ labelled template (P_ct): the pairing the graph registrations share.
 P_us knows left, right (and the compounded sternum), and each point's branch where the sweep
 named the spaces its lines followed; the template knows every branch.
 Each side of P_us is first fitted to that side of the aligned template by a rigid ICP (open3d)
-whose pairs reach at most a few millimetres: the coarse alignment is one rigid motion for the
-whole chest, so one side can sit several millimetres off, enough to hand the sternal end of
+whose pairs reach at most a few millimetres: a coarse alignment (one rigid motion for the
+whole chest, or a sweep's side the alignment could not refit) can leave a side several
+millimetres off, enough to hand the sternal end of
 cartilage 6 (which touches 5 there, so one DBSCAN piece holds both) to cartilage 5, or even a
 whole cartilage level off, which ICP started a level up or down corrects.
 Then each side is split into connected pieces (DBSCAN); a piece goes to the aligned template

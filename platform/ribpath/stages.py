@@ -157,7 +157,7 @@ STAGES: dict[str, Stage] = {
         ),
         _s(
             "alignment",
-            "coarse rigid template -> patient alignment",
+            "coarse template -> patient alignment (rigid, or rigid per costal arch)",
             {
                 "moving": Port("cartilage_points", "points", "template"),
                 "fixed": Port("us_points", "points", "patient"),

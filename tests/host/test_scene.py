@@ -10,7 +10,13 @@ import pytest
 import SimpleITK as sitk
 import vtk
 
-from ribpath.scene import DisplacementFieldTransform, LinearTransform, Scene, same_data
+from ribpath.scene import (
+    DisplacementFieldTransform,
+    LinearTransform,
+    Scene,
+    nearest_rigid,
+    same_data,
+)
 from ribpath.scene.node import KINDS
 
 
@@ -112,6 +118,19 @@ def test_displacement_field_interpolates_a_smooth_warp():
     t = DisplacementFieldTransform.from_function(fn, [-60] * 3, [60] * 3, 5.0)
     pts = np.random.default_rng(1).uniform(-50, 50, size=(100, 3))
     assert np.abs(t.apply(pts) - fn(pts)).max() < 1e-9  # linear warp: exact
+
+
+def test_a_rigid_method_starts_from_the_rigid_motion_nearest_a_field():
+    """A field that is a rigid motion gives that motion back; a linear start passes as is."""
+    from tests.conftest import rotation
+
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = rotation(3, -5, 12), [4.0, -2.0, 7.0]
+    rigid = LinearTransform(m)
+    field = DisplacementFieldTransform.from_function(rigid.apply, [-60] * 3, [60] * 3, 5.0)
+    pts = np.random.default_rng(2).uniform(-50, 50, size=(200, 3))
+    assert np.allclose(nearest_rigid(field, pts).matrix, m, atol=1e-6)
+    assert nearest_rigid(rigid, pts) is rigid
 
 
 def test_save_refuses_to_overwrite_a_non_scene_folder(scene, tmp_path):
