@@ -90,31 +90,38 @@ def test_segment_writes_masks_on_each_inputs_grid(phantom_frames, tmp_path) -> N
     assert doc["frames"][1]["spacing_mm"] == pytest.approx(list(phantom_frames.spacing))
 
 
-def _slicer_sequence(path: Path, frames: np.ndarray, spacing, node_class: str) -> None:
-    """Frames (N, H, W) as 3D Slicer saves a volume sequence: the list axis first."""
+def _slicer_sequence(
+    path: Path, frames: np.ndarray, spacing, node_class: str, list_last: bool = False
+) -> None:
+    """Frames (N, H, W) as 3D Slicer saves a volume sequence: the list axis first (Slicer 4)
+    or, with ``list_last``, fourth (Slicer 5: ``kinds: domain domain domain list``)."""
     n, h, w = frames.shape
+    grid = [f"({-spacing[0]},0,0)", f"(0,{-spacing[1]},0)", "(0,0,1)"]
+    axis = 3 if list_last else 0
     header = [
         "NRRD0004",
         "type: unsigned char",
         "dimension: 4",
         "space: right-anterior-superior",
-        f"sizes: {n} {w} {h} 1",
-        f"space directions: none ({-spacing[0]},0,0) (0,{-spacing[1]},0) (0,0,1)",
-        "kinds: list domain domain domain",
-        'labels: "time" "" "" ""',
+        f"sizes: {w} {h} 1 {n}" if list_last else f"sizes: {n} {w} {h} 1",
+        "space directions: " + " ".join([*grid, "none"] if list_last else ["none", *grid]),
+        "kinds: domain domain domain list" if list_last else "kinds: list domain domain domain",
+        'labels: "" "" "" "time"' if list_last else 'labels: "time" "" "" ""',
         "endian: little",
         "encoding: gzip",
         "space origin: (12.5,-3,7)",
-        "axis 0 index type:=numeric",
-        "axis 0 index values:=" + " ".join(f"{0.1 * k:g}" for k in range(n)),
+        f"axis {axis} index type:=numeric",
+        f"axis {axis} index values:=" + " ".join(f"{0.1 * k:g}" for k in range(n)),
         f"DataNodeClassName:={node_class}",
     ]
-    data = np.moveaxis(frames, 0, -1).astype(np.uint8).tobytes()
+    order = frames if list_last else np.moveaxis(frames, 0, -1)
+    data = np.ascontiguousarray(order).astype(np.uint8).tobytes()
     path.write_bytes("\n".join(header).encode() + b"\n\n" + gzip.compress(data))
 
 
+@pytest.mark.parametrize("list_last", [False, True])
 def test_segment_reads_a_slicer_volume_sequence_and_writes_a_labelmap_sequence(
-    phantom_frames, tmp_path
+    phantom_frames, tmp_path, list_last
 ) -> None:
     pick = [
         int(np.flatnonzero(phantom_frames.classes == CLASSES.index(c))[0])
@@ -122,7 +129,11 @@ def test_segment_reads_a_slicer_volume_sequence_and_writes_a_labelmap_sequence(
     ]
     frames = phantom_frames.images[pick]
     _slicer_sequence(
-        tmp_path / "sweep.seq.nrrd", frames, phantom_frames.spacing, "vtkMRMLScalarVolumeNode"
+        tmp_path / "sweep.seq.nrrd",
+        frames,
+        phantom_frames.spacing,
+        "vtkMRMLScalarVolumeNode",
+        list_last,
     )
     out = tmp_path / "out"
     assert main(["segment", str(tmp_path / "sweep.seq.nrrd"), "-o", str(out)]) == 0
