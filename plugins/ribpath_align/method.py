@@ -190,9 +190,10 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     best, k = max(fits, key=lambda f: f[0][0])
     transform: LinearTransform | DisplacementFieldTransform = LinearTransform(best[1])
     moved = _apply(best[1], a)
-    sides = p.per_side and side_fits(moved, parts_a, b, parts_b, fine, p.icp_iterations)
-    shifts_mm, coverage = {}, {}
-    if sides:
+    found = p.per_side and side_fits(moved, parts_a, b, parts_b, fine, p.icp_iterations)
+    shifts_mm, coverage, support = {}, {}, {}
+    if found:
+        sides, held = found
         wa = hypotheses[k][0]  # the template's frame: its first axis points left
         normal = wa[:3, 0]
         blend = Blend(
@@ -207,6 +208,7 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
             pts = moved[own]
             shifts_mm[name] = float(np.linalg.norm(_apply(sides[side], pts) - pts, axis=1).mean())
             coverage[name] = float(seen[own].mean())
+            support[name] = float(held[side])
     return {
         "transform": transform,
         "diagnostics": {
@@ -214,6 +216,9 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
             "side_shift_mm": shifts_mm,
             # the share of each side's template points with a patient partner within gate_mm
             "side_coverage": coverage,
+            # the share of each side's sweep points paired within gate_mm at the whole-chest
+            # fit (under 0.5: that side kept the whole-chest fit)
+            "side_support": support,
             "score": best[0],
             "hypotheses": len(hypotheses),
             "shifted_starts": len(rough) - len(hypotheses),

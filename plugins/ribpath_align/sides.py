@@ -8,7 +8,10 @@ sternum beside them, which both share) is refitted by ICP from the whole-chest f
 patient's side onto the template's, each point paired only within its part as in the
 alignment, so a side cannot slide a cartilage level. Across the template's symmetry plane the
 two motions blend smoothly (a tanh of the distance to the plane over ``blend_mm``), and the
-sternum, which both fits share, moves with their mean.
+sternum, which both fits share, moves with their mean. A side whose sweep points mostly find
+no template partner at the whole-chest fit keeps that fit (on phantom sweeps, full or
+partial, 80-100 % find one; on a real sweep of a spine phantom, which shows no cartilage, one
+side's few stray pairs pulled its refit 57 mm).
 
 Holding each side's fit to the whole-chest one (every pair's goal pulled back towards the
 point's start) was tried on development cohorts 26 and 4 and partial seeds 40-49: a hold of
@@ -24,6 +27,7 @@ from ribpath.geometry import kabsch
 from ribpath_align.symmetry import FIT_POINTS, STERNUM, Partners, side_of
 
 MIN_SIDE_POINTS = 30  # a side seen by fewer points than this keeps the whole-chest fit
+MIN_SUPPORT = 0.5  # ... as does one whose sweep points mostly lie beyond the first gate
 
 
 def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -65,22 +69,29 @@ def side_fits(
     patient_parts: np.ndarray,
     gates: tuple[float, ...],
     iterations: int,
-) -> dict[int, np.ndarray] | None:
+) -> tuple[dict[int, np.ndarray], dict[int, float]] | None:
     """Each side's correction of the aligned ``template`` (+1 left, -1 right: a 4 x 4 map in
-    the patient's frame), or None where either cloud shows a side by too few named points."""
+    the patient's frame), or None where either cloud shows a side by too few named points;
+    with each side's support, the share of its sweep points paired within the first gate at
+    the whole-chest fit. A side the whole-chest fit does not already explain (support under
+    ``MIN_SUPPORT``: a sweep that saw no cartilage there) keeps that fit: a few stray pairs
+    would pull it anywhere."""
     sa, sb = side_of(template_parts), side_of(patient_parts)
-    out = {}
+    out, support = {}, {}
     for side in (1, -1):
         ka, kb = sa == side, sb == side
         if ka.sum() < MIN_SIDE_POINTS or kb.sum() < MIN_SIDE_POINTS:
             return None
         ka |= np.asarray(template_parts) == STERNUM
         kb |= np.asarray(patient_parts) == STERNUM
-        fit = part_icp(
-            patient[kb], patient_parts[kb], template[ka], template_parts[ka], gates, iterations
-        )
-        out[side] = np.linalg.inv(fit)
-    return out
+        src, parts = patient[kb], patient_parts[kb]
+        partners = Partners(template[ka], template_parts[ka])
+        support[side] = partners.share(src, parts, gates[0])
+        out[side] = np.eye(4)
+        if support[side] >= MIN_SUPPORT:
+            fit = part_icp(src, parts, template[ka], template_parts[ka], gates, iterations)
+            out[side] = np.linalg.inv(fit)
+    return out, support
 
 
 class Blend:

@@ -174,3 +174,23 @@ def test_an_arch_that_sits_apart_from_the_other_is_fitted_on_its_own(registry, s
     assert errors[True][arch].mean() < 0.5, errors[True][arch].mean()
     assert errors[True][sternum].mean() < 0.6 * errors[False][sternum].mean()
     assert errors[False].mean() > 2 * errors[True].mean(), errors[False].mean()
+
+
+def test_a_side_the_sweep_saw_no_cartilage_on_keeps_the_whole_chest_fit(registry):
+    """A sweep whose left side holds only stray points (no cartilage there: a real sweep
+    of a spine phantom has such a side) must not pull that side's own fit after a few chance
+    pairs: the left side keeps the whole-chest fit, the right side is still refitted."""
+    template = run_source(registry, "phantom.template", {"seed": 40, "spacing_mm": 4.0})
+    surface = template.get("gt_cartilage_surface").data
+    pts = np.asarray(surface.points, float)
+    names = label_names(surface)
+    left = np.array([names[v][0] == "L" for v in surface.point_data["label"]])
+    rng = np.random.default_rng(3)
+    patient = pts.copy()
+    lo, hi = pts[left].min(axis=0), pts[left].max(axis=0)
+    patient[left] = rng.uniform(lo, hi, (left.sum(), 3)) + [0.0, -40.0, 0.0]  # 40 mm anterior
+    patient[~left] += rng.normal(0, 0.5, ((~left).sum(), 3))
+    out = _align(registry, surface, _as_sweep_names(surface, patient))
+    d = out["diagnostics"]
+    assert d["side_support"]["left"] < 0.5 <= d["side_support"]["right"]
+    assert d["side_shift_mm"]["left"] == 0.0 and d["side_shift_mm"]["right"] > 0.0
