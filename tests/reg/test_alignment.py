@@ -188,7 +188,8 @@ def test_a_side_the_sweep_saw_no_cartilage_on_keeps_the_whole_chest_fit(registry
     rng = np.random.default_rng(3)
     patient = pts.copy()
     lo, hi = pts[left].min(axis=0), pts[left].max(axis=0)
-    patient[left] = rng.uniform(lo, hi, (left.sum(), 3)) + [0.0, -40.0, 0.0]  # 40 mm anterior
+    anterior = np.array([0.0, -40.0, 0.0])  # LPS: -y is anterior
+    patient[left] = rng.uniform(lo, hi, (left.sum(), 3)) + anterior
     patient[~left] += rng.normal(0, 0.5, ((~left).sum(), 3))
     out = _align(registry, surface, _as_sweep_names(surface, patient))
     d = out["diagnostics"]
