@@ -197,10 +197,16 @@ def orientation_flips(orientation: str, path: FsPath) -> tuple[bool, bool]:
     return code[1] == "N", code[0] == "U"
 
 
+def flipped(frames: np.ndarray, flips: tuple[bool, bool]) -> np.ndarray:
+    """Frames (N, H, W) with rows and/or columns reversed (``orientation_flips``'s pair); a
+    flip undoes itself."""
+    rows, cols = flips
+    return np.ascontiguousarray(frames[:, :: -1 if rows else 1, :: -1 if cols else 1])
+
+
 def _orient(frames: np.ndarray, orientation: str, path: FsPath) -> np.ndarray:
     """Frames turned to MF (marked side at column 0, far from the transducer at the last row)."""
-    rows, cols = orientation_flips(orientation, path)
-    return np.ascontiguousarray(frames[:, :: -1 if rows else 1, :: -1 if cols else 1])
+    return flipped(frames, orientation_flips(orientation, path))
 
 
 def _chain(edges: dict[tuple[str, str], np.ndarray], start: str, goal: str):

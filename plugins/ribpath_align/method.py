@@ -11,7 +11,7 @@ from ribpath.branches import SIDES
 from ribpath.geometry import check_cloud, field_bounds, pca_frame
 from ribpath.scene import DisplacementFieldTransform, LinearTransform, label_names
 from ribpath_align import AlignParams
-from ribpath_align.sides import Blend, side_fits
+from ribpath_align.sides import Blend, apply, side_fits
 from ribpath_align.symmetry import (
     STERNUM,
     Partners,
@@ -136,10 +136,6 @@ def _plane(frame: np.ndarray) -> list[float]:
     return [*map(float, frame[:3, 0]), float(frame[:3, 0] @ frame[:3, 3])]
 
 
-def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    return pts @ m[:3, :3].T + m[:3, 3]
-
-
 def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     """The transform that lands the template cloud on the patient cloud: the whole-chest rigid
     fit, or, where both clouds name their sides, each arch's own fit from it, blended."""
@@ -163,12 +159,12 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
         partner of their part within ``gate_mm``), the map and the fit reached (to go on
         from)."""
         wa, wb, frame = hypothesis
-        a_own, b_own = _apply(np.linalg.inv(wa), a), _apply(np.linalg.inv(wb), b)
-        fitted, fixed_own = start, _apply(frame, a_own)
+        a_own, b_own = apply(np.linalg.inv(wa), a), apply(np.linalg.inv(wb), b)
+        fitted, fixed_own = start, apply(frame, a_own)
         for gate in gates:
             fitted = planar_icp(b_own, fixed_own, fitted, gate, p.icp_iterations, parts_b, parts_a)
         m = wb @ np.linalg.inv(fitted) @ frame @ np.linalg.inv(wa)
-        return partners.share(_apply(m, a), parts_a, p.gate_mm), m, fitted
+        return partners.share(apply(m, a), parts_a, p.gate_mm), m, fitted
 
     hypotheses = [
         (wa, wb, frame) for wa, _ in frames_a for wb, _ in frames_b for frame in _frame_maps()
@@ -189,7 +185,7 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
     fits = [(refine(hypotheses[i], fit[2], fine), i) for fit, i in rough[:REFINED]]
     best, k = max(fits, key=lambda f: f[0][0])
     transform: LinearTransform | DisplacementFieldTransform = LinearTransform(best[1])
-    moved = _apply(best[1], a)
+    moved = apply(best[1], a)
     found = p.per_side and side_fits(moved, parts_a, b, parts_b, fine, p.icp_iterations)
     shifts_mm, coverage, support = {}, {}, {}
     if found:
@@ -202,11 +198,11 @@ def run_align(inputs: Mapping[str, Any], p: AlignParams) -> dict[str, Any]:
         transform = DisplacementFieldTransform.from_function(
             blend, *field_bounds(np.asarray(moving_poly.points, float)), p.grid_mm, blend.native()
         )
-        seen = Partners(b, parts_b).query(moved, parts_a, p.gate_mm)[0] < np.inf
+        seen = partners.query(moved, parts_a, p.gate_mm)[0] < np.inf
         for side, name in ((1, "left"), (-1, "right")):
             own = side_of(parts_a) == side
             pts = moved[own]
-            shifts_mm[name] = float(np.linalg.norm(_apply(sides[side], pts) - pts, axis=1).mean())
+            shifts_mm[name] = float(np.linalg.norm(apply(sides[side], pts) - pts, axis=1).mean())
             coverage[name] = float(seen[own].mean())
             support[name] = float(held[side])
     return {

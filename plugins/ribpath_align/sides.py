@@ -30,31 +30,30 @@ MIN_SIDE_POINTS = 30  # a side seen by fewer points than this keeps the whole-ch
 MIN_SUPPORT = 0.5  # ... as does one whose sweep points mostly lie beyond the first gate
 
 
-def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
+def apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """``pts`` (N x 3) moved by the 4 x 4 map ``m``."""
     return pts @ m[:3, :3].T + m[:3, 3]
 
 
 def part_icp(
     moving: np.ndarray,
     moving_parts: np.ndarray,
-    fixed: np.ndarray,
-    fixed_parts: np.ndarray,
+    partners: Partners,
     gates: tuple[float, ...],
     iterations: int,
 ) -> np.ndarray:
-    """Rigid ICP of ``moving`` onto ``fixed``, pairs within each gate in turn and under their
-    parts (``Partners``): the 4 x 4 map of ``moving``, identity where nothing pairs."""
-    partners = Partners(fixed, fixed_parts)
+    """Rigid ICP of ``moving`` onto the points of ``partners``, pairs within each gate in turn
+    and under their parts: the 4 x 4 map of ``moving``, identity where nothing pairs."""
     every = max(1, len(moving) // FIT_POINTS)
     src, parts = moving[::every], np.asarray(moving_parts)[::every]
     m = np.eye(4)
     for gate in gates:
         for _ in range(iterations):
-            dist, idx = partners.query(_apply(m, src), parts, gate)
+            dist, idx = partners.query(apply(m, src), parts, gate)
             ok = np.isfinite(dist)
             if ok.sum() < 3:
                 break
-            new = kabsch(src[ok], fixed[idx[ok]])
+            new = kabsch(src[ok], partners.points[idx[ok]])
             settled = np.abs(new - m).max() < 1e-6
             m = new
             if settled:
@@ -89,7 +88,7 @@ def side_fits(
         support[side] = partners.share(src, parts, gates[0])
         out[side] = np.eye(4)
         if support[side] >= MIN_SUPPORT:
-            fit = part_icp(src, parts, template[ka], template_parts[ka], gates, iterations)
+            fit = part_icp(src, parts, partners, gates, iterations)
             out[side] = np.linalg.inv(fit)
     return out, support
 
@@ -114,7 +113,7 @@ class Blend:
     def __call__(self, points: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, float)
         w = 0.5 * (1.0 + np.tanh((pts @ self.normal - self.offset) / self.blend_mm))[:, None]
-        return w * _apply(self.left, pts) + (1.0 - w) * _apply(self.right, pts)
+        return w * apply(self.left, pts) + (1.0 - w) * apply(self.right, pts)
 
     def native(self) -> dict[str, np.ndarray]:
         """What reproduces the map exactly, for the transform's ``native`` record."""

@@ -54,8 +54,9 @@ class Image:
     def flip(self, frames: np.ndarray) -> np.ndarray:
         """Frames on the file's own pixel grid turned as this image's were (and back: a flip
         undoes itself)."""
-        rows, cols = self.flips
-        return np.ascontiguousarray(frames[:, :: -1 if rows else 1, :: -1 if cols else 1])
+        from ribpath.plus import flipped
+
+        return flipped(frames, self.flips)
 
 
 def _to_uint8(a: np.ndarray, path: Path) -> np.ndarray:
