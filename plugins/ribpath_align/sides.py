@@ -10,7 +10,7 @@ alignment, so a side cannot slide a cartilage level. Across the template's symme
 two motions blend smoothly (a tanh of the distance to the plane over ``blend_mm``), and the
 sternum, which both fits share, moves with their mean. A side whose sweep points mostly find
 no template partner at the whole-chest fit keeps that fit (on phantom sweeps, full or
-partial, 80-100 % find one; on a real sweep of a spine phantom, which shows no cartilage, one
+partial, 78-100 % find one; on a real sweep of a spine phantom, which shows no cartilage, one
 side's few stray pairs pulled its refit 57 mm).
 
 Holding each side's fit to the whole-chest one (every pair's goal pulled back towards the
