@@ -229,10 +229,10 @@ def main() -> None:
                 line = "  ".join(f"{m} {r[m]['mean_mm']:6.2f}" for m in methods)
                 print(f"{seed} {t} {p}  {line}", flush=True)
     print(
-        "\n| method | mean (mm) | pairs > 4 mm | max pair | truly off / flagged "
+        "\n| method | mean (mm) | pairs > 4 mm | max pair | in window | truly off / flagged "
         "| truly in / flagged (false alarms) |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for m in methods:
         means = np.array([r[m]["mean_mm"] for r in results])
         rows = [w for r in results for w in r[m]["waypoints"]]
@@ -242,7 +242,7 @@ def main() -> None:
         alarms = sum(w["safe"] is False for w in good)
         print(
             f"| {m} | {means.mean():.2f} | {(means > 4).sum()} | {means.max():.2f} | "
-            f"{len(off)} / {flagged} | {len(good)} / {alarms} |"
+            f"{len(good) / max(len(rows), 1):.1%} | {len(off)} / {flagged} | {len(good)} / {alarms} |"
         )
     print("\nunsafe by one flag alone (truly off / truly in the window):")
     for m in methods:

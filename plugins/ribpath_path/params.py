@@ -62,6 +62,13 @@ class TransferParams(ProbeParams):
     max_fit_mm: float = Field(
         2.0, gt=0, le=50, description="flag 'non_rigid' when the fit's RMS residual is above"
     )
+    refine_mm: float = Field(
+        4.0,
+        ge=0,
+        le=20,
+        description="fit each bounding cartilage by translation onto the patient points within "
+        "this of it and move the waypoint by their mean (0: the registration's place)",
+    )
     support_mm: float = Field(
         3.0, gt=0, le=50, description="a moved point is observed when P_us is this near"
     )

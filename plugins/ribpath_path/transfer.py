@@ -37,6 +37,7 @@ UNSAFE = {
     "central_bone",
     "no_direction",
 }
+MIN_PAIRS = 10  # patient points per bounding cartilage that the local refinement needs
 
 
 def _members(
@@ -79,6 +80,57 @@ def _observed(
     hit = near[found]
     agrees = (names[hit] == cartilage) | (sides[hit] != side)
     return share, float(agrees.sum() / len(points))
+
+
+def local_shift(
+    groups: list[np.ndarray],
+    observed: list[np.ndarray],
+    gate_mm: float,
+    min_pairs: int,
+    iterations: int = 10,
+) -> np.ndarray | None:
+    """The translation that puts a waypoint where the patient's cloud shows its space: each
+    bounding cartilage's registered points (``groups``) are fitted by translation onto the
+    patient points that may be that cartilage (``observed``, matched to their nearest
+    registered point within ``gate_mm``), and the waypoint, their midpoint, moves by the mean
+    of the two. The patient points are the sweep's fronts of the cartilages, matched onto the
+    template's whole surface, so sliding along a cartilage (which they cannot see) is left as
+    the registration put it. None when a cartilage has fewer than ``min_pairs`` pairs."""
+    shifts = []
+    for points, seen in zip(groups, observed, strict=True):
+        if len(points) < 3 or len(seen) < min_pairs:
+            return None
+        tree, t = cKDTree(points), np.zeros(3)
+        for _ in range(iterations):
+            dist, near = tree.query(seen - t, distance_upper_bound=gate_mm)
+            found = np.isfinite(dist)
+            if found.sum() < min_pairs:
+                return None
+            step = (seen[found] - t - points[near[found]]).mean(axis=0)
+            t = t + step
+            if np.linalg.norm(t) > gate_mm:
+                return None
+            if np.linalg.norm(step) < 0.01:
+                break
+        shifts.append(t)
+    return np.mean(shifts, axis=0)
+
+
+def _candidates(
+    at: np.ndarray,
+    reach: float,
+    tree: cKDTree,
+    cartilage: str | None,
+    names: np.ndarray | None,
+    sides: np.ndarray | None,
+) -> np.ndarray:
+    """The patient cartilage points within ``reach`` of ``at`` that may be ``cartilage``:
+    named it, or named no level of its side (all of them where the sweep names no levels)."""
+    near = np.asarray(tree.query_ball_point(at, reach), int)
+    side = _level_side(cartilage or "")
+    if names is not None and sides is not None and side and (sides == side).any():
+        near = near[(names[near] == cartilage) | (sides[near] != side)]
+    return tree.data[near]
 
 
 def jacobian_det(warp: Callable[[np.ndarray], np.ndarray], at: np.ndarray, step: float) -> float:
@@ -129,6 +181,7 @@ def transfer(
         if len(idx) < max(local.min_points, 3):
             flags.append("few_points")
         attrs = dict(w.attrs)
+        attrs.pop("shift_mm", None)
         if len(idx) >= 3:
             m = kabsch(template[idx], moved[idx])
             fit = np.sqrt(
@@ -143,6 +196,29 @@ def transfer(
         position = r @ w.position + m[:3, 3]
         beam = r @ w.direction if w.direction is not None else None
         aperture = r @ np.asarray(w.attrs["aperture"]) if "aperture" in w.attrs else None
+        if local.refine_mm > 0 and support_tree is not None and len(idx) >= 3:
+            shift = local_shift(
+                [moved[idx[g[idx]]] for _, g in groups],
+                [
+                    _candidates(
+                        position,
+                        radius + local.refine_mm,
+                        support_tree,
+                        name,
+                        cartilage_names,
+                        sides,
+                    )
+                    for name, _ in groups
+                ],
+                local.refine_mm,
+                MIN_PAIRS,
+            )
+            if shift is not None and aperture is not None:  # the sweep cannot see sliding
+                along = aperture / np.linalg.norm(aperture)
+                shift = shift - (shift @ along) * along
+            if shift is not None:
+                position = position + shift
+                attrs["shift_mm"] = np.round(shift, 3).tolist()
         if np.isfinite(fit) and fit > local.max_fit_mm:
             flags.append("non_rigid")
         if warp is not None:

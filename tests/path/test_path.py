@@ -199,6 +199,52 @@ def test_observed_bone_in_the_beam_beside_its_centre_line_flags_the_waypoint(reg
         assert w.safe is not flagged
 
 
+def test_the_transfer_puts_each_waypoint_where_the_sweep_shows_its_space(registry, subject):
+    """A registration 2.5 mm head-wards of the truth: the sweep shows both bounding cartilages
+    near each waypoint, so the transfer moves it back across the space (and in depth), but
+    never along it, which the sweep's fronts of elongated cartilages cannot tell; without the
+    patient's points near a cartilage it stays where the registration put it."""
+    from ribpath_path.window import probe_frame
+
+    template, patient, truth_map = subject
+    shift = np.eye(4)
+    shift[2, 3] = 2.5
+    off = LinearTransform(truth_map.matrix @ shift)
+    true = patient.get("gt_waypoints").data.by_id()
+
+    def errors(path):
+        out = []
+        for w in path.waypoints:
+            frame = probe_frame(w.direction, np.asarray(w.attrs["aperture"]))
+            out.append(frame @ (w.position - true[w.id].position))
+        return np.array(out)
+
+    inputs = {
+        "waypoints": _plan(registry, template)["waypoints"],
+        "moving": front_face(template.get("gt_cartilage_surface").data),
+        "transform": off,
+        "fixed": swept_face(patient),
+    }
+    kept = _run(registry, "transfer.local-rigid", inputs, refine_mm=0.0)["waypoints"]
+    moved = _run(registry, "transfer.local-rigid", inputs)["waypoints"]
+    before, after = errors(kept), errors(moved)
+    assert all("shift_mm" in w.attrs for w in moved.waypoints)
+    assert np.allclose(after[:, 0], before[:, 0], atol=1e-6)  # nothing along the space
+    assert np.abs(after[:, 1]).mean() < 0.5 * np.abs(before[:, 1]).mean()  # across it
+    assert np.linalg.norm(after, axis=1).mean() < np.linalg.norm(before, axis=1).mean() - 0.5
+    surface = patient.get("gt_cartilage_surface").data
+    keep = (
+        np.asarray(surface.point_data["label"])
+        != {n: v for v, n in label_names(surface).items()}["L3"]
+    )
+    unseen = _run(registry, "transfer.local-rigid", {**inputs, "fixed": swept_face(patient, keep)})[
+        "waypoints"
+    ]
+    for w, k in zip(unseen.waypoints, kept.waypoints, strict=True):
+        if w.side == "L" and "3" in w.space:  # one bounding cartilage unseen: left as it was
+            assert "shift_mm" not in w.attrs and np.allclose(w.position, k.position)
+
+
 def test_a_field_that_folds_over_flags_every_waypoint_it_turns_inside_out(registry, subject):
     template, patient, truth_map = subject
     mirror = np.diag([-1.0, 1.0, 1.0, 1.0])  # left-right turned inside out: det J = -1
