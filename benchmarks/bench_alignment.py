@@ -40,6 +40,7 @@ from ribpath_cohort.benchmark import (
     prepare_template,
 )
 from ribpath_path.transfer import UNSAFE
+from ribpath_path.window import probe_frame
 
 SEGMENTATION = "usseg.ground-truth"
 
@@ -177,6 +178,7 @@ def run_pair(
         Runner(registry, PipelineConfig(name="pair", steps=chain)).run(run)
         table = run.get("evaluation").data
         path = {w.id: w for w in run.get("patient_waypoints").data.waypoints}
+        true = patient.get("gt_waypoints").data.by_id()
         rows = []
         for r in table["waypoints"]:
             w = path[r["id"]]
@@ -185,6 +187,9 @@ def run_pair(
                 "direction": None if w.direction is None else w.direction.tolist(),
                 "aperture": w.attrs.get("aperture"),
             }
+            if w.direction is not None and "aperture" in w.attrs:  # along, across, depth
+                frame = probe_frame(w.direction, np.asarray(w.attrs["aperture"]))
+                pose["error_probe_mm"] = (frame @ (w.position - true[w.id].position)).tolist()
             rows.append({**r, **pose, "flags": w.attrs.get("flags", []), "attrs": _plain(w.attrs)})
         out[method] = {"mean_mm": table["path_error_mm"]["mean"], "waypoints": rows}
     return out
@@ -242,8 +247,21 @@ def main() -> None:
         alarms = sum(w["safe"] is False for w in good)
         print(
             f"| {m} | {means.mean():.2f} | {(means > 4).sum()} | {means.max():.2f} | "
-            f"{len(good) / max(len(rows), 1):.1%} | {len(off)} / {flagged} | {len(good)} / {alarms} |"
+            f"{len(good) / max(len(rows), 1):.1%} | {len(off)} / {flagged} | "
+            f"{len(good)} / {alarms} |"
         )
+    print("\nmean |error| in the probe's frame (mm): along the space, across it, in depth")
+    for m in methods:
+        probe = np.abs(
+            [
+                w["error_probe_mm"]
+                for r in results
+                for w in r[m]["waypoints"]
+                if "error_probe_mm" in w
+            ]
+        )
+        if len(probe):
+            print(f"  {m}: " + ", ".join(f"{v:.2f}" for v in probe.mean(axis=0)))
     print("\nunsafe by one flag alone (truly off / truly in the window):")
     for m in methods:
         alone: dict[str, list[int]] = {}

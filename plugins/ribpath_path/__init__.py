@@ -2,8 +2,9 @@
 (``transfer.local-rigid``) and scoring against ground truth (``evaluation.ground-truth``).
 
 Planning follows the paper's protocol on the labelled template cloud; transfer its 20 mm sphere
-method (section IV-C); every transferred waypoint is checked against the patient's cloud (both
-bounding cartilages observed, probe footprint between the bones) and marked unsafe when it fails.
+method (section IV-C), each waypoint then centred across its space on the patient's cloud; every
+transferred waypoint is checked against that cloud (both bounding cartilages observed, probe
+footprint between the bones) and marked unsafe when it fails.
 
 This module declares the methods; their code loads from ``method.py`` when one runs.
 """
@@ -32,7 +33,7 @@ def ribpath_methods() -> list[Method]:
             stage="path_transfer",
             params=TransferParams,
             run="ribpath_path.method:run_transfer",
-            summary="20 mm sphere local rigid fits; support and acoustic-window checks",
+            summary="20 mm sphere local rigid fits, refined on P_us; support and window checks",
         ),
         Method(
             id="evaluation.ground-truth",

@@ -4,7 +4,10 @@ For a waypoint, the template points within a sphere around it and their register
 give a rigid fit (Kabsch) that carries the waypoint and its probe directions. Only the points of
 the space's two bounding cartilages count when the cloud is labelled, so a sphere that reaches a
 third cartilage or the sternum does not pull the fit. The sphere grows when it holds too few
-points. Each transferred waypoint is checked against the patient's cloud: both bounding
+points. The waypoint is then moved across its space and in depth to where the patient's cloud
+shows its two bounding cartilages (a translation fit of each, never along the space, which a
+sweep's fronts of the cartilages cannot tell). Each waypoint is checked against the patient's
+cloud: both bounding
 cartilages must be observed near it (support), by the patient's points of the same level where
 the sweep names levels (a side registered a whole level off lands on observed cartilage, but
 on the wrong one), and the probe must look through the window, with no observed bone in the
