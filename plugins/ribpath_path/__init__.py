@@ -11,6 +11,7 @@ This module declares the methods; their code loads from ``method.py`` when one r
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from ribpath import Method, hookimpl
@@ -67,6 +68,7 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
                 "flags": ", ".join(a.get("flags", [])) or "-",
                 "points": a.get("points", ""),
                 "fit RMS (mm)": a.get("fit_rms_mm", ""),
+                "refined (mm)": round(math.hypot(*a["shift_mm"]), 2) if "shift_mm" in a else "-",
                 "support": a.get("support", ""),
                 "shadow": a.get("shadow", ""),
                 "error (mm)": round(s["error_mm"], 2) if "error_mm" in s else "",
@@ -78,7 +80,8 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
     sections = [
         ReportSection(
             title="Path transfer (transfer.local-rigid)",
-            text="Each waypoint moved by the rigid fit of its 20 mm sphere of template points; "
+            text="Each waypoint moved by the rigid fit of its 20 mm sphere of template points, "
+            "then 'refined' that far across its space to where P_us shows its two cartilages; "
             "'support' is the smaller share of the two bounding cartilages' moved points that "
             "P_us observes; 'shadow' the share of the 38.4 mm aperture that meets P_us bone.",
             table=rows,

@@ -84,6 +84,7 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
             flags[f] = flags.get(f, 0) + 1
     unsafe = [w.id for w in path.waypoints if w.safe is False]
     fits = [w.attrs["fit_rms_mm"] for w in path.waypoints if w.attrs["fit_rms_mm"] is not None]
+    shifts = [np.linalg.norm(w.attrs["shift_mm"]) for w in path.waypoints if "shift_mm" in w.attrs]
     diagnostics: dict[str, Any] = {"flags": flags, "unsafe_ids": unsafe}
     if patient is not None:
         diagnostics["residual_mm"] = _residuals(moved, patient, fixed_labels, fixed_names)
@@ -93,6 +94,8 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
             "unsafe": len(unsafe),
             "checked": sum(w.safe is not None for w in path.waypoints),
             "fit_rms_mean_mm": float(np.mean(fits)) if fits else float("nan"),
+            "refined": len(shifts),
+            "refine_mean_mm": float(np.mean(shifts)) if shifts else 0.0,
         },
         "diagnostics": diagnostics,
     }
