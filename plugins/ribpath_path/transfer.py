@@ -26,7 +26,7 @@ from ribpath.geometry import kabsch
 from ribpath.scene import Path, Waypoint
 
 from .params import TransferParams
-from .window import check
+from .window import Window, check
 
 # the flags that make a waypoint unsafe ('non_rigid' only warns: the fit is still the best one)
 UNSAFE = {
@@ -38,6 +38,7 @@ UNSAFE = {
     "shadowed",
     "unbracketed",
     "central_bone",
+    "refined_off_bone",
     "no_direction",
 }
 MIN_PAIRS = 10  # patient points per bounding cartilage that the local refinement needs
@@ -136,6 +137,17 @@ def _candidates(
     return tree.data[near]
 
 
+def _window_flags(win: Window) -> list[str]:
+    """The window check's flag, if any: the centre line or too much of the aperture on P_us
+    bone, no bone on one side to make it a window, or bone under the aperture's central half
+    (P_us holds a cartilage's front, not its depth)."""
+    if not win.in_window:
+        return ["over_bone" if not win.centre_clear else "shadowed"]
+    if not win.bracketed:
+        return ["unbracketed"]
+    return ["central_bone"] if win.clearance_mm < 0 else []
+
+
 def jacobian_det(warp: Callable[[np.ndarray], np.ndarray], at: np.ndarray, step: float) -> float:
     """Determinant of the map's Jacobian at ``at`` by central differences ``step`` mm wide:
     below zero the field folds over there (it turns space inside out)."""
@@ -199,6 +211,7 @@ def transfer(
         position = r @ w.position + m[:3, 3]
         beam = r @ w.direction if w.direction is not None else None
         aperture = r @ np.asarray(w.attrs["aperture"]) if "aperture" in w.attrs else None
+        placed = position  # the registration's own place, before the refinement
         if local.refine_mm > 0 and support_tree is not None and len(idx) >= 3:
             shift = local_shift(
                 [moved[idx[g[idx]]] for _, g in groups],
@@ -255,12 +268,11 @@ def transfer(
                     centre_clear=win.centre_clear,
                     bracketed=win.bracketed,
                 )
-                if not win.in_window:
-                    flags.append("over_bone" if not win.centre_clear else "shadowed")
-                elif not win.bracketed:
-                    flags.append("unbracketed")
-                elif win.clearance_mm < 0:  # P_us holds a cartilage's front, not its depth
-                    flags.append("central_bone")
+                flags += _window_flags(win)
+                if "shift_mm" in attrs and _window_flags(
+                    check(patient_tree, placed, beam, aperture, probe)
+                ):  # a registration slid along the space also looks like this
+                    flags.append("refined_off_bone")
             else:
                 flags.append("no_direction")
             safe = not (UNSAFE & set(flags))
