@@ -18,6 +18,8 @@ from ribpath import DataError
 from ribpath.scene import Scene
 from ribpath.vocabulary import FRAME_CLASSES, MASK_VALUES, UNKNOWN_BONE_MASK
 
+from . import slicer_sequence
+
 CLASSES = FRAME_CLASSES
 CARTILAGE = CLASSES.index("cartilage")
 BONE_VALUE = UNKNOWN_BONE_MASK
@@ -187,8 +189,14 @@ def load_frames_folder(
                 "(only background frames may omit it)"
             )
         mask = np.zeros_like(frame)
-        if mask_path is not None:
+        if mask_path is not None and slicer_sequence.is_bundle(mask_path):
+            stack, seen = read.bundle(mask_path, img)
+            stack = img.flip(stack)
+            if not _pick(seen, k, img.path, where) and cls != "background":
+                raise DataError(f"{where}: {mask_path} has no segmentation of frame {k}")
+        elif mask_path is not None:
             stack = img.flip(read(mask_path, spacing).frames)  # as its image is turned
+        if mask_path is not None:
             if len(stack) != len(img.frames):
                 raise DataError(
                     f"{mask_path}: {len(stack)} frames, its image has {len(img.frames)}"
@@ -233,6 +241,12 @@ class _FolderReader:
         if len(image.frames) > 1:
             self.held[key] = image
         return image
+
+    def bundle(self, path: Path, image: Any) -> tuple[np.ndarray, np.ndarray]:
+        """A segmentation sequence bundle's masks on ``image``'s frames, read once."""
+        if path not in self.held:
+            self.held[path] = slicer_sequence.bundle_masks(path, image.itk)
+        return self.held[path]
 
     def mask_path(self, image: str) -> Path | None:
         stem = image.split(".")[0]

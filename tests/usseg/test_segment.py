@@ -316,3 +316,108 @@ def test_annotated_frames_folder_is_checked(tmp_path) -> None:
     (site / "classes.csv").write_text("image,class\na.png,background\n", encoding="utf-8")
     with pytest.raises(Exception, match="spacing"):
         load_frames_folder(site, (0.2, 0.24), (144, 192))
+
+
+def _slicer_bundle(path: Path, items: dict, spacing) -> None:
+    """Segmentations as 3D Slicer saves a sequence of them (``.seq.mrb``): a zipped scene with
+    one Segmentation node and storage node per item, each ``.seg.nrrd`` cropped to its segments'
+    extent (RAS, the frame grid of ``_slicer_sequence``), and the ``SequenceIndex`` node.
+    ``items``: index value -> mask (H, W), or a list of masks for overlapping layers."""
+    import zipfile
+
+    root = path.name[: -len(".seq.mrb")]
+    nodes, index = [], []
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for n, (value, layers) in enumerate(items.items(), start=1):
+            layers = np.array(layers if isinstance(layers, list) else [layers], np.uint8)
+            ys, xs = np.nonzero(layers.any(axis=0))
+            j0, j1, i0, i1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+            cut = layers[:, j0:j1, i0:i1]
+            many = len(cut) > 1
+            grid = [f"({-spacing[0]},0,0)", f"(0,{-spacing[1]},0)", "(0,0,1)"]
+            header = [
+                "NRRD0004",
+                "type: unsigned char",
+                f"dimension: {4 if many else 3}",
+                "space: right-anterior-superior",
+                "sizes: " + (f"{len(cut)} " if many else "") + f"{i1 - i0} {j1 - j0} 1",
+                "space directions: " + " ".join((["none"] if many else []) + grid),
+                "kinds: " + ("list " if many else "") + "domain domain domain",
+                "encoding: gzip",
+                f"space origin: ({12.5 - spacing[0] * i0},{-3 - spacing[1] * j0},7)",
+                f"Segmentation_ReferenceImageExtentOffset:={i0} {j0} 0",
+                "Segmentation_MasterRepresentation:=Binary labelmap",
+            ]
+            for s in range(len(cut)):
+                header += [f"Segment{s}_ID:=Segment_{s + 1}", f"Segment{s}_LabelValue:=1"]
+                header += [f"Segment{s}_Layer:={s}", f"Segment{s}_Name:=bone {s + 1}"]
+            data = np.ascontiguousarray(np.moveaxis(cut, 0, -1) if many else cut[0]).tobytes()
+            name = f"Segmentation {n}_{n - 1}.seg.nrrd"  # a space: stored URL-encoded
+            zf.writestr(
+                f"{root}/Data/{name}",
+                "\n".join(header).encode() + b"\n\n" + gzip.compress(data),
+            )
+            nodes.append(
+                f'<Segmentation id="vtkMRMLSegmentationNode{n}" name="Segmentation {n}" '
+                f'references="display:vtkMRMLSegmentationDisplayNode{n};'
+                f'storage:vtkMRMLSegmentationStorageNode{n};"></Segmentation>\n'
+                f'<SegmentationStorage id="vtkMRMLSegmentationStorageNode{n}" '
+                f'name="SegmentationStorage" fileName="Data/{name.replace(" ", "%20")}" '
+                'useCompression="1"></SegmentationStorage>'
+            )
+            index.append(f"vtkMRMLSegmentationNode{n}:{value}")
+        nodes.append(
+            '<Sequence id="vtkMRMLSequenceNode1" name="Sequence" singletonTag="SequenceIndex" '
+            'indexName="time" indexUnit="s" indexType="numeric" '
+            f'numericIndexValueTolerance="0.001" indexValues="{";".join(index)}"></Sequence>'
+        )
+        scene = '<?xml version="1.0" encoding="UTF-8"?>\n<MRML version="Slicer4.4.0">\n'
+        zf.writestr(f"{root}/{root}.mrml", scene + "\n".join(nodes) + "\n</MRML>\n")
+
+
+def test_annotated_frames_from_a_slicer_segmentation_sequence_bundle(
+    phantom_frames, tmp_path
+) -> None:
+    """A volume sequence whose frames a user segmented in Slicer's Segment Editor, only some of
+    them, the segmentation sequence saved as a ``.seq.mrb``: each item lands on its own frame
+    (matched by index value, put back from its cropped extent, every layer counted), as the
+    same masks given as single files do; a frame without an item may only be background."""
+    pick = [int(np.flatnonzero(phantom_frames.classes == c)[0]) for c in range(5)]
+    sub = phantom_frames.take(np.array(pick))
+    bone = (sub.masks > 0).astype(np.uint8)
+    site, single = tmp_path / "site", tmp_path / "single"
+    for folder in (site, single):
+        (folder / "images").mkdir(parents=True)
+        (folder / "masks").mkdir()
+    _slicer_sequence(
+        site / "images" / "sweep.seq.nrrd", sub.images, sub.spacing, "vtkMRMLScalarVolumeNode"
+    )
+    top = bone[4].copy()
+    top[top.shape[0] // 2 :] = 0
+    items = {"0.4": [top, bone[4] - top], "0.1": bone[1], "0.30000001": bone[3]}
+    _slicer_bundle(site / "masks" / "sweep_mask.seq.mrb", items, sub.spacing)
+    order = [3, 0, 4, 1]  # background frame 0 has no item: an empty mask
+    names = [CLASSES[int(sub.classes[k])] for k in order]
+    rows = [f"sweep.seq.nrrd,{k},{c}" for k, c in zip(order, names, strict=True)]
+    (site / "classes.csv").write_text("image,frame,class\n" + "\n".join(rows) + "\n")
+    lines = ["image,class"]
+    for k, c in zip(order, names, strict=True):
+        for kind, a in (("images", sub.images[k]), ("masks", bone[k] * (k != 0))):
+            one = sitk.GetImageFromArray(a.astype(np.uint8))
+            one.SetSpacing(sub.spacing)
+            sitk.WriteImage(one, str(single / kind / f"f{k}{'_mask' * (kind == 'masks')}.nrrd"))
+        lines.append(f"f{k}.nrrd,{c}")
+    (single / "classes.csv").write_text("\n".join(lines) + "\n")
+    a = load_frames_folder(site, (0.2, 0.243), (144, 192))
+    b = load_frames_folder(single, (0.2, 0.243), (144, 192))
+    assert np.array_equal(a.images, b.images) and np.array_equal(a.masks, b.masks)
+    assert all(a.masks[n].any() for n in (0, 2, 3)) and not a.masks[1].any()
+    (site / "classes.csv").write_text(f"image,frame,class\nsweep.seq.nrrd,2,{CLASSES[2]}\n")
+    with pytest.raises(Exception, match="has no segmentation of frame 2"):
+        load_frames_folder(site, (0.2, 0.243), (144, 192))
+    _slicer_bundle(site / "masks" / "sweep_mask.seq.mrb", {"0.7": bone[1]}, sub.spacing)
+    with pytest.raises(Exception, match="'0.7' matches no frame"):
+        load_frames_folder(site, (0.2, 0.243), (144, 192))
+    (site / "masks" / "sweep_mask.seq.mrb").write_bytes(b"not a zip")
+    with pytest.raises(Exception, match="sweep_mask.seq.mrb: not a readable Slicer sequence"):
+        load_frames_folder(site, (0.2, 0.243), (144, 192))
