@@ -8,8 +8,11 @@ Coarse to fine: EM first runs densely on evenly spread subsamples (at most ``max
 cloud) while the mixture is wide; the M-step uses the K leading eigenvectors of G (Woodbury),
 never an M x N x 3 tensor. EM then goes on over every point of both clouds: the field lives in
 the Nystrom features of the coarse kernel (G(y, C) U L^-1/2 over the coarse centres C, exact for
-a kernel much wider than their spacing), and the E-step keeps only the pairs closer than
-``FINE_RADIUS`` sigma (k-d tree), whose Gaussian weight is not negligible. The field is
+a kernel much wider than their spacing), and the E-step keeps the pairs closer than
+``FINE_RADIUS`` sigma (k-d tree), whose Gaussian weight is not negligible, and each fixed
+point's nearest moving point however far: cut there, a fixed point left with no partner would
+drop out of the fit, and sigma with it would shrink onto ever fewer points until the field
+breaks loose. The field is
 evaluated anywhere, so any template point (a waypoint) moves by the same fitted deformation.
 """
 
@@ -21,9 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.stats import chi2
 
 FINE_RADIUS = 3.0  # E-step pairs within this many sigma: a dropped pair weighs < e^-4.5
 FINE_MODES = 1e-3  # the fine level fits kernel modes at least this share of the leading one
+# a 3-D Gaussian residual cut at FINE_RADIUS sigma keeps this share of its mean square
+# (E[r^2 | r < R sigma] = 3 sigma^2 F_5(R^2) / F_3(R^2), F_k the chi-square CDF), by which
+# sigma^2 from the kept pairs alone would shrink at every step
+KEPT_SPREAD = float(chi2.cdf(FINE_RADIUS**2, 5) / chi2.cdf(FINE_RADIUS**2, 3))
 BLOCK = 8192  # rows of a kernel block (memory: BLOCK x centres floats)
 
 
@@ -235,13 +243,8 @@ def _fine(
     iterations = 0
     while iterations < max_iterations:
         iterations += 1
-        pairs = cKDTree(t).sparse_distance_matrix(
-            tree_x, FINE_RADIUS * np.sqrt(sigma2), output_type="coo_matrix"
-        )
-        if pairs.nnz == 0:
-            break
-        rows, cols = pairs.row, pairs.col
-        k = np.exp(pairs.data**2 * (-0.5 / sigma2))
+        rows, cols, dist = _pairs(cKDTree(t), tree_x, FINE_RADIUS * np.sqrt(sigma2))
+        k = np.exp(dist**2 * (-0.5 / sigma2))
         c = (2 * np.pi * sigma2) ** (d / 2) * w / (1 - w) * m / n
         p = k / (np.bincount(cols, k, minlength=n) + c)[cols]
         p1, pt1 = np.bincount(rows, p, minlength=m), np.bincount(cols, p, minlength=n)
@@ -253,12 +256,27 @@ def _fine(
         b = np.linalg.solve(gram, rhs.astype(float))
         t = y + phi @ b.astype(np.float32)
         old = sigma2
-        sigma2 = float((pt1 @ x2 - 2.0 * np.sum(px * t) + p1 @ (t * t).sum(1)) / (p1.sum() * d))
-        sigma2 = max(sigma2, 1e-10)
+        spread = float(pt1 @ x2 - 2.0 * np.sum(px * t) + p1 @ (t * t).sum(1))
+        sigma2 = max(spread / (p1.sum() * d * KEPT_SPREAD), 1e-10)
         if abs(old - sigma2) < tolerance * old:
             break
     # weights on the centres, v(p) = G(p, C) Q L^-1/2 b: already in the span of Q
     return vecs @ (b / np.sqrt(vals)[:, None]), sigma2, iterations
+
+
+def _pairs(
+    tree_t: cKDTree, tree_x: cKDTree, radius: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The E-step's (moving row, fixed row, distance) pairs: all closer than ``radius``, and
+    each fixed point's nearest moving point where none is."""
+    pairs = tree_t.sparse_distance_matrix(tree_x, radius, output_type="coo_matrix")
+    near_d, near_i = tree_t.query(tree_x.data, workers=-1)
+    lone = np.flatnonzero(near_d > radius)
+    return (
+        np.concatenate([pairs.row, near_i[lone]]),
+        np.concatenate([pairs.col, lone]),
+        np.concatenate([pairs.data, near_d[lone]]),
+    )
 
 
 def nearest_residual(points: np.ndarray, fixed: np.ndarray) -> float:

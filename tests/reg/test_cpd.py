@@ -71,6 +71,36 @@ def test_clouds_over_max_points_are_fitted_on_every_point(registry):
     assert np.abs(out["transform"].apply(x) - moved).max() < 0.5  # the stored 8 mm grid: the fit
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_no_point_of_a_dense_surface_breaks_loose(seed):
+    """A dense hilly surface (6,000 points, a coarse level of 600) warped smoothly, every point
+    with its partner: the fine level follows the warp at every point. Cut at three sigma, a
+    fixed point with no partner that near dropped out, sigma shrank onto ever fewer points and
+    the field broke loose (some points millimetres, some metres off)."""
+    from ribpath_reg_cpd.cpd import cpd_nonrigid
+
+    rng = np.random.default_rng(seed)
+    hills = pv.ParametricRandomHills(
+        number_of_hills=12,
+        hill_x_variance=3,
+        hill_y_variance=3,
+        hill_amplitude=2,
+        random_seed=seed,
+        u_res=100,
+        v_res=100,
+    )
+    points = np.asarray(hills.points, float)
+    points = (points - points.mean(0)) * (np.array([217, 161, 125]) / np.ptp(points, 0))
+    moving = points[rng.choice(len(points), 6000)] + rng.normal(0, 0.2, (6000, 3))
+    fixed = moving + rng.uniform(3, 6, 3) * np.sin(
+        moving @ rng.normal(0, 1 / 60, (3, 3)) + rng.uniform(0, 2 * np.pi, 3)
+    )
+    fit = cpd_nonrigid(moving, fixed, beta=0.5, lam=2.0, tolerance=1e-4, max_points=600)
+    error = np.linalg.norm(fit(moving) - fixed, axis=1)
+    assert error.mean() < 0.05 * np.linalg.norm(moving - fixed, axis=1).mean()
+    assert error.max() < 2.0
+
+
 def test_an_aligned_start_is_kept(registry):
     """Two long curved arches (as a pair of costal cartilages) against a random half of their
     own points with 0.5 mm noise: the clouds already sit on each other, and CPD must not slide
