@@ -3,7 +3,8 @@ flags set against the truth: the tool behind the held-out protocol (docs/benchma
 
     python benchmarks/bench_alignment.py --seeds 3,4 --cache cohorts \
         [--methods alignment-only,registration.dense-graph] [--set alignment.shift_mm=15] \
-        [--segmentation usseg.cusnet] [--pipeline FILE] [--partial 0.45] [--json out.json]
+        [--segmentation usseg.cusnet] [--pipeline FILE] [--partial 0.45] [--json out.json] \
+        [--threads 1]
 
 A ``--set registration.PARAM=VALUE`` applies to every registration method listed, so list the
 methods that have that parameter.
@@ -27,6 +28,7 @@ from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
+from threadpoolctl import threadpool_limits
 
 from ribpath.geometry import kabsch
 from ribpath.pipeline import PipelineConfig, Runner, apply_overrides, jsonable, load_pipeline
@@ -211,7 +213,13 @@ def main() -> None:
     ap.add_argument("--pipeline", help="pipeline TOML file (default: the shipped one)")
     ap.add_argument("--partial", type=float, help="sternal share of each cartilage seen")
     ap.add_argument("--json", help="write every pair's result here")
+    ap.add_argument(
+        "--threads", type=int, default=1, help="numeric threads (ribpath benchmark's default)"
+    )
     a = ap.parse_args()
+    # parallel reductions (BLAS, OpenMP) round by their thread count: pinned as the benchmark
+    # pins its tasks', the figures are the benchmark's own
+    threadpool_limits(a.threads)
     registry = Registry()
     methods = a.methods.split(",")
     results = []
