@@ -54,9 +54,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--points", type=int, default=23728)
     args = ap.parse_args()
-    params = CpdParams()
-    fit_args = {k: getattr(params, k) for k in ("beta", "lam", "w", "max_iterations")}
-    fit_args |= {k: getattr(params, k) for k in ("tolerance", "max_points", "rank")}
+    names = ("beta", "lam", "w", "max_iterations", "tolerance", "max_points", "rank")
+    fit_args = {k: getattr(CpdParams(), k) for k in names}
     clouds = {f"hills {s}": hills(int(s), args.points) for s in args.seeds.split(",")}
     clouds["probreg bunny"] = tuple(
         np.loadtxt(PEERS / f"probreg-bunny-{end}.txt") for end in ("x", "y")

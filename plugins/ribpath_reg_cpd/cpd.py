@@ -270,12 +270,12 @@ def _pairs(
     """The E-step's (moving row, fixed row, distance) pairs: all closer than ``radius``, and
     each fixed point's nearest moving point where none is."""
     pairs = tree_t.sparse_distance_matrix(tree_x, radius, output_type="coo_matrix")
-    near_d, near_i = tree_t.query(tree_x.data, workers=-1)
-    lone = np.flatnonzero(near_d > radius)
+    lone = np.flatnonzero(np.bincount(pairs.col, minlength=tree_x.n) == 0)
+    near_d, near_i = tree_t.query(tree_x.data[lone], workers=-1)
     return (
-        np.concatenate([pairs.row, near_i[lone]]),
+        np.concatenate([pairs.row, near_i]),
         np.concatenate([pairs.col, lone]),
-        np.concatenate([pairs.data, near_d[lone]]),
+        np.concatenate([pairs.data, near_d]),
     )
 
 
