@@ -82,6 +82,14 @@ class TransferParams(ProbeParams):
         description="largest share of the aperture that may meet bone in P_us: below the "
         "window's own 0.5, since the waypoint carries the registration's error",
     )
+    min_piece_points: int = Field(
+        20,
+        ge=1,
+        le=100_000,
+        description="the window check counts P_us bone only on pieces (points linked within "
+        "2 mm) of at least this many points: a speck of false cartilage in a space is no bone "
+        "(1: every point)",
+    )
     margin_mm: float = Field(
         1.5,
         ge=0,

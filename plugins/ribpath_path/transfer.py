@@ -12,7 +12,8 @@ cartilages must be observed near it (support), by the patient's points of the sa
 the sweep names levels (a side registered a whole level off lands on observed cartilage, but
 on the wrong one), and the probe must look through the window, with no observed bone in the
 (widened) beam under the central half of its aperture: the sweep sees a cartilage's front, and
-its unseen depth lies beside the bone it shows.
+its unseen depth lies beside the bone it shows. That check counts P_us bone only on pieces of
+surface of some size: a speck of false cartilage in a space is no bone.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ribpath.geometry import kabsch
@@ -42,6 +45,7 @@ UNSAFE = {
     "no_direction",
 }
 MIN_PAIRS = 10  # patient points per bounding cartilage that the local refinement needs
+PIECE_MM = 2.0  # P_us points this close (two of its 1 mm spacings) are one piece
 
 
 def _members(
@@ -137,6 +141,20 @@ def _candidates(
     return tree.data[near]
 
 
+def on_pieces(points: np.ndarray, min_points: int) -> np.ndarray:
+    """Which points lie on a piece of at least ``min_points`` points, a piece being the points
+    linked within ``PIECE_MM`` (or two of the cloud's median spacings, if sparser): a speck a
+    few frames' false cartilage leaves in a space is no bone."""
+    if min_points <= 1 or len(points) < 2:
+        return np.ones(len(points), bool)
+    tree = cKDTree(points)
+    spacing = float(np.median(tree.query(points, k=2)[0][:, 1]))
+    pairs = tree.query_pairs(max(PIECE_MM, 2.0 * spacing), output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), (len(points),) * 2)
+    piece = connected_components(graph, directed=False)[1]
+    return np.bincount(piece)[piece] >= min_points
+
+
 def _window_flags(win: Window) -> list[str]:
     """The window check's flag, if any: the centre line or too much of the aperture on P_us
     bone, no bone on one side to make it a window, or bone under the aperture's central half
@@ -178,7 +196,8 @@ def transfer(
     """
     probe = local.probe(local.margin_mm)
     tree = cKDTree(template)
-    patient_tree = cKDTree(patient) if patient is not None and len(patient) else None
+    bone = None if patient is None else patient[on_pieces(patient, local.min_piece_points)]
+    patient_tree = cKDTree(bone) if bone is not None and len(bone) else None
     support_tree = cKDTree(cartilage) if cartilage is not None and len(cartilage) else None
     sides = None if cartilage_names is None else np.array([_level_side(n) for n in cartilage_names])
     out = []

@@ -6,11 +6,13 @@ import json
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from ribpath.errors import RibpathError
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import LinearTransform, label_names, labelled_points
+from ribpath_path.params import TransferParams
 from ribpath_path.transfer import UNSAFE
 
 SEED = 7
@@ -123,7 +125,7 @@ def swept_face(patient, keep=None):
     return labelled_points(np.asarray(surface.points)[mask], labels[mask], label_names(surface))
 
 
-def _transfer(registry, template, patient, transform, fixed=None):
+def _transfer(registry, template, patient, transform, fixed=None, **values):
     return _run(
         registry,
         "transfer.local-rigid",
@@ -133,6 +135,7 @@ def _transfer(registry, template, patient, transform, fixed=None):
             "transform": transform,
             "fixed": swept_face(patient) if fixed is None else fixed,
         },
+        **values,
     )
 
 
@@ -173,30 +176,73 @@ def test_a_bad_transform_gets_every_waypoint_off_the_window_flagged(registry, su
     assert all(UNSAFE & set(w.attrs["flags"]) for w in unsafe)  # each says why
 
 
+def _with_points(face, extra):
+    """The cloud ``face`` with the points ``extra`` added, labelled as its first point."""
+    return labelled_points(
+        np.concatenate([face.points, extra]),
+        np.concatenate(
+            [face.point_data["label"], np.full(len(extra), face.point_data["label"][0])]
+        ),
+        label_names(face),
+    )
+
+
 def test_observed_bone_in_the_beam_beside_its_centre_line_flags_the_waypoint(registry, subject):
-    """A cartilage edge the sweep shows in the beam a few millimetres beside the probe's
-    centre line: too little of the aperture to count as a shadow, but the bone's unseen depth
-    lies there, so the waypoint is unsafe; the same edge outside the beam changes nothing."""
+    """A piece of cartilage edge the sweep shows in the beam a few millimetres beside the
+    probe's centre line: too little of the aperture to count as a shadow, but the bone's unseen
+    depth lies there, so the waypoint is unsafe; the same piece outside the beam changes
+    nothing."""
     from ribpath_path.window import probe_frame
 
     template, patient, truth_map = subject
     face = swept_face(patient)
     first = _transfer(registry, template, patient, truth_map)["waypoints"].waypoints[0]
     frame = probe_frame(first.direction, np.asarray(first.attrs["aperture"]))
-    along = np.linspace(5.0, 7.0, 5)  # 2 mm of edge, 5-7 mm from the centre line
+    spacing = np.median(cKDTree(face.points).query(face.points, k=2)[0][:, 1])
+    u, w = np.meshgrid(np.arange(5.0, 8.0, spacing), np.arange(4.0, 28.0, spacing))
     for offset, flagged in ((0.5, True), (12.0, False)):  # in the beam slab / well beside it
-        edge = first.position + np.outer(along, frame[0]) + offset * frame[1] + 6.0 * frame[2]
-        cloud = labelled_points(
-            np.concatenate([face.points, edge]),
-            np.concatenate(
-                [face.point_data["label"], np.full(len(edge), face.point_data["label"][0])]
-            ),
-            label_names(face),
-        )
-        w = _transfer(registry, template, patient, truth_map, cloud)["waypoints"].waypoints[0]
-        assert w.attrs["shadow"] <= 0.3 and w.attrs["centre_clear"]  # no shadow check fires
-        assert ("central_bone" in w.attrs["flags"]) is flagged, w.attrs
-        assert w.safe is not flagged
+        edge = first.position + np.outer(u.ravel(), frame[0]) + offset * frame[1]
+        edge = edge + np.outer(w.ravel(), frame[2])
+        cloud = _with_points(face, edge)
+        w0 = _transfer(registry, template, patient, truth_map, cloud)["waypoints"].waypoints[0]
+        assert w0.attrs["shadow"] <= 0.3 and w0.attrs["centre_clear"]  # no shadow check fires
+        assert ("central_bone" in w0.attrs["flags"]) is flagged, w0.attrs
+        assert w0.safe is not flagged
+
+
+def test_a_speck_of_false_cartilage_in_the_beam_is_no_bone(registry, subject):
+    """Five points over 2 mm in the beam slab, apart from any cartilage: a speck a few frames'
+    false cartilage leaves in P_us. The window check does not count it (it would flag a
+    waypoint truly in the window), unless told to count every point."""
+    from ribpath_path.window import probe_frame
+
+    template, patient, truth_map = subject
+    face = swept_face(patient)
+    first = _transfer(registry, template, patient, truth_map)["waypoints"].waypoints[0]
+    frame = probe_frame(first.direction, np.asarray(first.attrs["aperture"]))
+    speck = first.position + np.outer(np.linspace(-1.0, 1.0, 5), frame[0]) + 6.0 * frame[2]
+    cloud = _with_points(face, speck)
+    for least, flagged in ((1, True), (TransferParams().min_piece_points, False)):
+        out = _transfer(registry, template, patient, truth_map, cloud, min_piece_points=least)
+        w0 = out["waypoints"].waypoints[0]
+        assert (not w0.attrs["centre_clear"]) is flagged, w0.attrs
+        assert w0.safe is not flagged, w0.attrs
+
+
+def test_specks_go_from_the_window_check_at_any_sampling_of_the_cloud():
+    """Pieces are linked at two of the cloud's own spacings: a cloud sampled 3 mm apart is one
+    piece, not specks; beside a 1 mm sheet, five points 6 mm off go and the sheet stays."""
+    from ribpath_path.transfer import on_pieces
+
+    def sheet(step: float) -> np.ndarray:
+        u, v = np.meshgrid(np.arange(0.0, 30.0, step), np.arange(0.0, 30.0, step))
+        return np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], 1)
+
+    assert on_pieces(sheet(3.0), 20).all()
+    speck = np.array([[15.0, 15.0, 6.0]]) + np.outer(np.linspace(0, 1, 5), [1.0, 0, 0])
+    kept = on_pieces(np.concatenate([sheet(1.0), speck]), 20)
+    assert kept[:-5].all() and not kept[-5:].any()
+    assert on_pieces(np.concatenate([sheet(1.0), speck]), 1).all()
 
 
 def test_the_transfer_puts_each_waypoint_where_the_sweep_shows_its_space(registry, subject):
