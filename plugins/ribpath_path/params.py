@@ -83,12 +83,13 @@ class TransferParams(ProbeParams):
         "window's own 0.5, since the waypoint carries the registration's error",
     )
     min_piece_points: int = Field(
-        20,
+        1,
         ge=1,
         le=100_000,
         description="the window check counts P_us bone only on pieces (points linked within "
-        "2 mm) of at least this many points: a speck of false cartilage in a space is no bone "
-        "(1: every point)",
+        "2 mm) of at least this many points, so that specks of false cartilage in a space "
+        "are no bone; 20 halves CUS-Net's false alarms but lets some truly-off waypoints "
+        "through (1: every point counts)",
     )
     margin_mm: float = Field(
         1.5,

@@ -12,8 +12,8 @@ cartilages must be observed near it (support), by the patient's points of the sa
 the sweep names levels (a side registered a whole level off lands on observed cartilage, but
 on the wrong one), and the probe must look through the window, with no observed bone in the
 (widened) beam under the central half of its aperture: the sweep sees a cartilage's front, and
-its unseen depth lies beside the bone it shows. That check counts P_us bone only on pieces of
-surface of some size: a speck of false cartilage in a space is no bone.
+its unseen depth lies beside the bone it shows. That check can be told to count P_us bone
+only on pieces of some size, so that a speck of false cartilage in a space is no bone.
 """
 
 from __future__ import annotations

@@ -213,7 +213,7 @@ def test_observed_bone_in_the_beam_beside_its_centre_line_flags_the_waypoint(reg
 def test_a_speck_of_false_cartilage_in_the_beam_is_no_bone(registry, subject):
     """Five points over 2 mm in the beam slab, apart from any cartilage: a speck a few frames'
     false cartilage leaves in P_us. The window check does not count it (it would flag a
-    waypoint truly in the window), unless told to count every point."""
+    waypoint truly in the window) when told to count pieces of 20 points or more only."""
     from ribpath_path.window import probe_frame
 
     template, patient, truth_map = subject
@@ -222,7 +222,8 @@ def test_a_speck_of_false_cartilage_in_the_beam_is_no_bone(registry, subject):
     frame = probe_frame(first.direction, np.asarray(first.attrs["aperture"]))
     speck = first.position + np.outer(np.linspace(-1.0, 1.0, 5), frame[0]) + 6.0 * frame[2]
     cloud = _with_points(face, speck)
-    for least, flagged in ((1, True), (TransferParams().min_piece_points, False)):
+    assert TransferParams().min_piece_points == 1  # every point counts unless told
+    for least, flagged in ((1, True), (20, False)):
         out = _transfer(registry, template, patient, truth_map, cloud, min_piece_points=least)
         w0 = out["waypoints"].waypoints[0]
         assert (not w0.attrs["centre_clear"]) is flagged, w0.attrs
