@@ -119,21 +119,48 @@ def true_pairs(
     return np.concatenate(src), np.concatenate(dst)
 
 
+def _similarity(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The 4 x 4 similarity (rotation, one scale, translation) minimising the squared distance
+    source -> target (rows pair): open3d's Umeyama estimate."""
+    import open3d as o3d
+
+    def cloud(pts: np.ndarray) -> o3d.geometry.PointCloud:
+        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(pts, float)))
+
+    rows = np.arange(len(source), dtype=np.int32)
+    pairs = o3d.utility.Vector2iVector(np.c_[rows, rows])
+    fit = o3d.pipelines.registration.TransformationEstimationPointToPoint(with_scaling=True)
+    return np.asarray(fit.compute_transformation(cloud(source), cloud(target), pairs))
+
+
+def _affine(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The 4 x 4 affine map minimising the squared distance source -> target (rows pair)."""
+    m = np.eye(4)
+    m[:3] = np.linalg.lstsq(np.c_[source, np.ones(len(source))], target, rcond=None)[0].T
+    return m
+
+
 def truth_checks(template: Scene, patient: Scene, alignment: dict) -> dict[str, float]:
     """What the truth says of a pair: the waypoint error of the best rigid fit (least squares
     on the matching points of the true surfaces), of the best rigid fit of each side alone
     (each side's waypoints by its own cartilages' fit: what an alignment per costal arch could
-    reach), and how far (degrees) each of the alignment's symmetry planes is from the plane the
+    reach), likewise of each side's best similarity (one scale more) and best affine map, and
+    how far (degrees) each of the alignment's symmetry planes is from the plane the
     surface's left and right partners define."""
     ta = template.get("template_gt_cartilage_surface").data
     pa = patient.get("gt_cartilage_surface").data
     wt = {w.id: w.position for w in template.get("template_gt_waypoints").data.waypoints}
     wp = {w.id: w.position for w in patient.get("gt_waypoints").data.waypoints}
     out = {}
-    for key, sides in (("best_rigid_mm", ("",)), ("best_rigid_per_side_mm", ("L", "R"))):
+    for key, sides, fit in (
+        ("best_rigid_mm", ("",), kabsch),
+        ("best_rigid_per_side_mm", ("L", "R"), kabsch),
+        ("best_similarity_per_side_mm", ("L", "R"), _similarity),
+        ("best_affine_per_side_mm", ("L", "R"), _affine),
+    ):
         err = []
         for side in sides:
-            m = kabsch(*true_pairs(ta, pa, side=side))
+            m = fit(*true_pairs(ta, pa, side=side))
             err += [
                 np.linalg.norm(m[:3, :3] @ wt[k] + m[:3, 3] - wp[k])
                 for k in wt
@@ -282,11 +309,12 @@ def main() -> None:
         line = ", ".join(f"{f} {c[0]} / {c[1]}" for f, c in sorted(alone.items()))
         print(f"  {m}: {line or 'none'}")
     truth = [r["truth"] for r in results]
-    best = np.mean([t["best_rigid_mm"] for t in truth])
-    sides = np.mean([t["best_rigid_per_side_mm"] for t in truth])
+    best = {k: np.mean([t[k] for t in truth]) for k in truth[0] if k.startswith("best_")}
     print(
-        f"\nbest rigid fit to the true surfaces: {best:.2f} mm at the waypoints, "
-        f"each side alone {sides:.2f}"
+        f"\nbest rigid fit to the true surfaces: {best['best_rigid_mm']:.2f} mm at the "
+        f"waypoints, each side alone {best['best_rigid_per_side_mm']:.2f}; each side's best "
+        f"similarity {best['best_similarity_per_side_mm']:.2f}, affine map "
+        f"{best['best_affine_per_side_mm']:.2f}"
     )
     for key in ("template_plane_deg", "patient_plane_deg"):
         values = [t[key] for t in truth if key in t]

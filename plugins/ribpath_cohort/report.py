@@ -40,7 +40,9 @@ def box_plot(summary: dict[str, Any]) -> bytes:
         for box in parts["boxes"]:
             box.set_facecolor(colours[j % len(colours)])
         ax.plot([], [], "s", color=colours[j % len(colours)], label=seg)
-    ax.set_xticks(range(len(order)), [m.replace("registration.", "") for m in order])
+    # two-word names on two lines: six methods' labels side by side would run together
+    names = [m.replace("registration.", "").replace("-", "-\n", 1) for m in order]
+    ax.set_xticks(range(len(order)), names, fontsize=9)
     ax.set_ylabel("waypoint error (mm)")
     n = len(summary["templates"]) * len(summary["patients"])
     ax.set_title(f"{n} pairs x 18 waypoints, best first", fontsize=9)
