@@ -225,7 +225,14 @@ def run_pair(
 
 
 def _plain(attrs: dict) -> dict:
-    return {k: v for k, v in attrs.items() if isinstance(v, (int, float, str, bool, type(None)))}
+    """The attributes JSON keeps: numbers, strings and lists of numbers (``shift_mm``)."""
+
+    def plain(v: Any) -> bool:
+        if isinstance(v, list):
+            return all(isinstance(x, (int, float)) for x in v)
+        return isinstance(v, (int, float, str, bool, type(None)))
+
+    return {k: v for k, v in attrs.items() if plain(v)}
 
 
 def main() -> None:

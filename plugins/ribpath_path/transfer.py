@@ -42,6 +42,7 @@ UNSAFE = {
     "unbracketed",
     "central_bone",
     "refined_off_bone",
+    "unconfirmed",
     "no_direction",
 }
 MIN_PAIRS = 10  # patient points per bounding cartilage that the local refinement needs
@@ -254,6 +255,8 @@ def transfer(
             if shift is not None:
                 position = position + shift
                 attrs["shift_mm"] = np.round(shift, 3).tolist()
+            else:  # the sweep shows no fit of the space within reach: nothing confirms it
+                flags.append("unconfirmed")
         if np.isfinite(fit) and fit > local.max_fit_mm:
             flags.append("non_rigid")
         if warp is not None:

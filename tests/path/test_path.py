@@ -296,6 +296,22 @@ def test_the_transfer_puts_each_waypoint_where_the_sweep_shows_its_space(registr
             assert "shift_mm" not in w.attrs and np.allclose(w.position, k.position)
 
 
+def test_a_waypoint_the_sweep_cannot_confirm_is_unsafe(registry, subject):
+    """A registration 6 mm head-wards of the truth, with the sweep's points where the truth
+    puts them: the refinement finds no fit within its reach (4 mm), so nothing the sweep shows
+    confirms the waypoint's space, and every such waypoint is flagged ``unconfirmed``, unsafe;
+    with the truth's map each one is confirmed (refined) and safe."""
+    template, patient, truth_map = subject
+    shift = np.eye(4)
+    shift[2, 3] = 6.0
+    off = _transfer(registry, template, patient, LinearTransform(truth_map.matrix @ shift))
+    unrefined = [w for w in off["waypoints"].waypoints if "shift_mm" not in w.attrs]
+    assert len(unrefined) >= 6
+    assert all("unconfirmed" in w.attrs["flags"] and w.safe is False for w in unrefined)
+    true = _transfer(registry, template, patient, truth_map)["waypoints"].waypoints
+    assert all("shift_mm" in w.attrs and w.safe for w in true)
+
+
 def test_a_field_that_folds_over_flags_every_waypoint_it_turns_inside_out(registry, subject):
     template, patient, truth_map = subject
     mirror = np.diag([-1.0, 1.0, 1.0, 1.0])  # left-right turned inside out: det J = -1
