@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -251,9 +252,11 @@ def main() -> None:
         "--threads", type=int, default=1, help="numeric threads (ribpath benchmark's default)"
     )
     a = ap.parse_args()
-    # parallel reductions (BLAS, OpenMP) round by their thread count: pinned as the benchmark
-    # pins its tasks', the figures are the benchmark's own
+    # parallel reductions (BLAS, OpenMP, torch's CUS-Net) round by their thread count: pinned
+    # as the benchmark pins its tasks' (torch reads the variables when first imported, later)
     threadpool_limits(a.threads)
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = str(a.threads)
     registry = Registry()
     methods = a.methods.split(",")
     results = []

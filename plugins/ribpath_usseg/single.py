@@ -130,6 +130,8 @@ def _read(path: Path, spacing: float | None, config: Path | None) -> Image:
     known = None if dicom_without else _spacing(img, path)
     if config is not None:
         known = _calibrated(config)
+    elif (inline := _recorded_calibration(img, path)) is not None:
+        known = inline
     image = Image(path, _to_uint8(a, path), known or given, img, _plus_flips(img, path))
     image.frames = image.flip(image.frames)
     return image
@@ -147,7 +149,30 @@ def _calibrated(config: Path) -> tuple[float, float]:
         m = np.linalg.inv(edges[("Probe", "Image")])
     else:
         raise DataError(f"{config}: no ImageToProbe calibration in its CoordinateDefinitions")
-    return float(np.linalg.norm(m[:3, 0])), float(np.linalg.norm(m[:3, 1]))
+    return _pixel_size(m)
+
+
+def _pixel_size(image_to_probe: np.ndarray) -> tuple[float, float]:
+    """Pixel spacing (x, y mm): the lengths of an Image to Probe matrix's first two columns."""
+    return float(np.linalg.norm(image_to_probe[:3, 0])), float(
+        np.linalg.norm(image_to_probe[:3, 1])
+    )
+
+
+def _recorded_calibration(img: Any, path: Path) -> tuple[float, float] | None:
+    """Pixel spacing from an Image to Probe calibration the recording carries itself (in its
+    header, as ribpath's sweeps do, or with its first frame), None where it carries none."""
+    for key in ("ImageToProbeTransform", "Seq_Frame0000_ImageToProbeTransform"):
+        if img.HasMetaDataKey(key):
+            try:
+                m = np.array(img.GetMetaData(key).split(), float).reshape(4, 4)
+            except ValueError:
+                raise DataError(f"{path}: {key} is not 16 numbers") from None
+            size = _pixel_size(m)
+            if not all(np.isfinite(v) and v > 0 for v in size):
+                raise DataError(f"{path}: {key} gives pixel spacing {size}, not positive")
+            return size
+    return None
 
 
 def _plus_flips(img: Any, path: Path) -> tuple[bool, bool]:

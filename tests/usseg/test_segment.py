@@ -198,6 +198,28 @@ def test_segment_reads_a_plus_recording_with_its_calibration(phantom_frames, tmp
     assert [r["class"] for r in doc["frames"][:2]] == [r["class"] for r in doc["frames"][2:]]
 
 
+def test_segment_reads_a_sweep_that_carries_its_own_calibration(tmp_path) -> None:
+    """A sweep written by ``ribpath phantom patient`` keeps its Image to Probe calibration in
+    its header (1 mm pixels otherwise, as PLUS writes them): ``ribpath segment`` takes the
+    pixel size from it, with no configuration, and writes the masks on the sweep's grid."""
+    from ribpath.pipeline import run_source
+    from ribpath.registry import Registry
+    from ribpath.scene import Scene
+
+    scene = run_source(
+        Registry(only=["ribpath_phantom"]), "phantom.patient", {"seed": 91, "frames": 6}
+    )
+    Scene([scene.get("sweep")]).save(tmp_path / "scene")
+    sweep = next((tmp_path / "scene").glob("*.seq.mha"))
+    out, doc = tmp_path / "out", tmp_path / "s.json"
+    assert main(["segment", str(sweep), "-o", str(out), "--json", str(doc)]) == 0
+    rows = json.loads(doc.read_text(encoding="utf-8"))["frames"]
+    assert len(rows) == 6
+    assert rows[0]["spacing_mm"] == pytest.approx(scene.get("sweep").data.spacing[:2])
+    mask = sitk.ReadImage(rows[0]["mask"])
+    assert mask.GetSize() == sitk.ReadImage(str(sweep)).GetSize()
+
+
 def test_segment_refuses_bad_inputs(tmp_path, capsys) -> None:
     (tmp_path / "bad.png").write_bytes(b"not a picture")
     assert main(["segment", str(tmp_path / "bad.png"), "-o", str(tmp_path / "o")]) == 1
