@@ -252,8 +252,9 @@ def main() -> None:
         "--threads", type=int, default=1, help="numeric threads (ribpath benchmark's default)"
     )
     a = ap.parse_args()
-    # parallel reductions (BLAS, OpenMP, torch's CUS-Net) round by their thread count: pinned
-    # as the benchmark pins its tasks' (torch reads the variables when first imported, later)
+    # parallel reductions (BLAS, OpenMP) round by their thread count: pinned as the benchmark
+    # pins its tasks', the figures are the benchmark's own; torch, imported later by CUS-Net,
+    # reads the same variables
     threadpool_limits(a.threads)
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[name] = str(a.threads)

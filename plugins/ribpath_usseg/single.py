@@ -154,9 +154,8 @@ def _calibrated(config: Path) -> tuple[float, float]:
 
 def _pixel_size(image_to_probe: np.ndarray) -> tuple[float, float]:
     """Pixel spacing (x, y mm): the lengths of an Image to Probe matrix's first two columns."""
-    return float(np.linalg.norm(image_to_probe[:3, 0])), float(
-        np.linalg.norm(image_to_probe[:3, 1])
-    )
+    sx, sy = np.linalg.norm(image_to_probe[:3, :2], axis=0)
+    return float(sx), float(sy)
 
 
 def _recorded_calibration(img: Any, path: Path) -> tuple[float, float] | None:
