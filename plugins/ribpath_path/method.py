@@ -85,6 +85,7 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
     unsafe = [w.id for w in path.waypoints if w.safe is False]
     fits = [w.attrs["fit_rms_mm"] for w in path.waypoints if w.attrs["fit_rms_mm"] is not None]
     shifts = [np.linalg.norm(w.attrs["shift_mm"]) for w in path.waypoints if "shift_mm" in w.attrs]
+    slides = [w.attrs["slide_mm"] for w in path.waypoints if "slide_mm" in w.attrs]
     diagnostics: dict[str, Any] = {"flags": flags, "unsafe_ids": unsafe}
     if patient is not None:
         diagnostics["residual_mm"] = _residuals(moved, patient, fixed_labels, fixed_names)
@@ -96,6 +97,8 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
             "fit_rms_mean_mm": float(np.mean(fits)) if fits else float("nan"),
             "refined": len(shifts),
             "refine_mean_mm": float(np.mean(shifts)) if shifts else 0.0,
+            "slid": len(slides),
+            "slide_mean_mm": float(np.mean(slides)) if slides else 0.0,
         },
         "diagnostics": diagnostics,
     }

@@ -69,6 +69,13 @@ class TransferParams(ProbeParams):
         description="fit each bounding cartilage by translation onto the patient points within "
         "this of it and move the waypoint by their mean (0: the registration's place)",
     )
+    slide_mm: float = Field(
+        20.0,
+        ge=0,
+        le=100,
+        description="move a waypoint out along its space, by at most this, where the sweep "
+        "shows a bounding cartilage reaching farther than the registered one (0: never)",
+    )
     support_mm: float = Field(
         3.0, gt=0, le=50, description="a moved point is observed when P_us is this near"
     )

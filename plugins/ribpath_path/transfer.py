@@ -6,7 +6,9 @@ the space's two bounding cartilages count when the cloud is labelled, so a spher
 third cartilage or the sternum does not pull the fit. The sphere grows when it holds too few
 points. The waypoint is then moved across its space and in depth to where the patient's cloud
 shows its two bounding cartilages (a translation fit of each, never along the space, which a
-sweep's fronts of the cartilages cannot tell). Each waypoint is checked against the patient's
+sweep's fronts of the cartilages cannot tell). Along the space it moves out only where the
+sweep shows a bounding cartilage reaching farther than the registration put its end, by the
+waypoint's share of the registered length. Each waypoint is checked against the patient's
 cloud: both bounding
 cartilages must be observed near it (support), by the patient's points of the same level where
 the sweep names levels (a side registered a whole level off lands on observed cartilage, but
@@ -46,6 +48,7 @@ UNSAFE = {
     "no_direction",
 }
 MIN_PAIRS = 10  # patient points per bounding cartilage that the local refinement needs
+EXTENT_POINTS = 20  # points of a cartilage, registered or seen, that its extent along a space needs
 PIECE_MM = 2.0  # P_us points this close (two of its 1 mm spacings) are one piece
 
 
@@ -125,6 +128,33 @@ def local_shift(
     return np.mean(shifts, axis=0)
 
 
+def slide(
+    at: np.ndarray,
+    along: np.ndarray,
+    registered: list[np.ndarray],
+    observed: list[np.ndarray],
+    min_points: int,
+) -> float | None:
+    """How far to move a waypoint at ``at`` out along its space (mm along ``along``, which
+    points away from the sternum) where the sweep shows a bounding cartilage reaching farther
+    than its registered points: the registration left that cartilage short, and a waypoint at
+    a share of the registered length moves out by that share of what it lacks. A sweep that
+    stops short of the registered end moves nothing, since a sweep need not reach a
+    cartilage's end. The mean over the two cartilages (``observed``: the sweep's points named
+    each one); None when one has fewer than ``min_points`` points on either side."""
+    moves = []
+    for points, seen in zip(registered, observed, strict=True):
+        if len(points) < min_points or len(seen) < min_points:
+            return None
+        start, end = np.percentile(points @ along, [1, 99])
+        reach = np.percentile(seen @ along, 99)
+        if end - start <= 0:
+            return None
+        share = np.clip((at @ along - start) / (end - start), 0.0, 1.0)
+        moves.append(share * max(reach - end, 0.0))
+    return float(np.mean(moves))
+
+
 def _candidates(
     at: np.ndarray,
     reach: float,
@@ -201,6 +231,7 @@ def transfer(
     patient_tree = cKDTree(bone) if bone is not None and len(bone) else None
     support_tree = cKDTree(cartilage) if cartilage is not None and len(cartilage) else None
     sides = None if cartilage_names is None else np.array([_level_side(n) for n in cartilage_names])
+    value_of = {name: v for v, name in names.items()}
     out = []
     for w in path.waypoints:
         groups = _members(w, len(template), labels, names)
@@ -217,6 +248,7 @@ def transfer(
             flags.append("few_points")
         attrs = dict(w.attrs)
         attrs.pop("shift_mm", None)
+        attrs.pop("slide_mm", None)
         if len(idx) >= 3:
             m = kabsch(template[idx], moved[idx])
             fit = np.sqrt(
@@ -257,6 +289,22 @@ def transfer(
                 attrs["shift_mm"] = np.round(shift, 3).tolist()
             else:  # the sweep shows no fit of the space within reach: nothing confirms it
                 flags.append("unconfirmed")
+        named = [name for name, _ in groups if name is not None]
+        seen = [] if sides is None else [cartilage[cartilage_names == name] for name in named]
+        if aperture is not None and len(seen) == 2:
+            along = aperture / np.linalg.norm(aperture)
+            if local.slide_mm > 0:
+                move = slide(
+                    position,
+                    along,
+                    [moved[labels == value_of[name]] for name in named],
+                    seen,
+                    EXTENT_POINTS,
+                )
+                if move:
+                    move = min(move, local.slide_mm)
+                    position = position + move * along
+                    attrs["slide_mm"] = round(move, 3)
         if np.isfinite(fit) and fit > local.max_fit_mm:
             flags.append("non_rigid")
         if warp is not None:
@@ -291,7 +339,7 @@ def transfer(
                     bracketed=win.bracketed,
                 )
                 flags += _window_flags(win)
-                if "shift_mm" in attrs and _window_flags(
+                if ("shift_mm" in attrs or "slide_mm" in attrs) and _window_flags(
                     check(patient_tree, placed, beam, aperture, probe)
                 ):  # a registration slid along the space also looks like this
                     flags.append("refined_off_bone")

@@ -272,8 +272,8 @@ def test_the_transfer_puts_each_waypoint_where_the_sweep_shows_its_space(registr
         "transform": off,
         "fixed": swept_face(patient),
     }
-    kept = _run(registry, "transfer.local-rigid", inputs, refine_mm=0.0)["waypoints"]
-    moved = _run(registry, "transfer.local-rigid", inputs)["waypoints"]
+    kept = _run(registry, "transfer.local-rigid", inputs, refine_mm=0.0, slide_mm=0.0)["waypoints"]
+    moved = _run(registry, "transfer.local-rigid", inputs, slide_mm=0.0)["waypoints"]
     before, after = errors(kept), errors(moved)
     assert all("shift_mm" in w.attrs for w in moved.waypoints)
     assert np.allclose(after[:, 0], before[:, 0], atol=1e-6)  # nothing along the space
@@ -288,12 +288,55 @@ def test_the_transfer_puts_each_waypoint_where_the_sweep_shows_its_space(registr
         np.asarray(surface.point_data["label"])
         != {n: v for v, n in label_names(surface).items()}["L3"]
     )
-    unseen = _run(registry, "transfer.local-rigid", {**inputs, "fixed": swept_face(patient, keep)})[
-        "waypoints"
-    ]
+    unseen = _run(
+        registry,
+        "transfer.local-rigid",
+        {**inputs, "fixed": swept_face(patient, keep)},
+        slide_mm=0.0,
+    )["waypoints"]
     for w, k in zip(unseen.waypoints, kept.waypoints, strict=True):
         if w.side == "L" and "3" in w.space:  # one bounding cartilage unseen: left as it was
             assert "shift_mm" not in w.attrs and np.allclose(w.position, k.position)
+
+
+def _along_errors(path, patient):
+    """Each waypoint's error along its space (mm, + away from the sternum)."""
+    true = patient.get("gt_waypoints").data.by_id()
+    return np.array(
+        [
+            np.asarray(w.attrs["aperture"]) @ (w.position - true[w.id].position)
+            for w in path.waypoints
+        ]
+    )
+
+
+def test_waypoints_move_out_along_cartilages_the_sweep_shows_longer(registry, subject):
+    """A registration that leaves every cartilage 12 % short (the template shrunk left-right
+    about its midline) puts the waypoints medial of the truth. The sweep shows the cartilages
+    reaching farther, so each waypoint moves out by its share of what the registration left
+    off, and the error along the spaces falls by half; a sweep that saw only the sternal half
+    of each cartilage shows nothing longer, and nothing moves."""
+    template, patient, truth_map = subject
+    sternum = template.get("gt_cartilage_surface").data
+    names = {n: v for v, n in label_names(sternum).items()}
+    middle = np.asarray(sternum.points)[
+        np.asarray(sternum.point_data["label"]) == names["sternum"]
+    ].mean(axis=0)
+    shrink = np.diag([0.88, 1.0, 1.0, 1.0])
+    shrink[0, 3] = 0.12 * middle[0]
+    short = LinearTransform(truth_map.matrix @ shrink)
+    kept = _transfer(registry, template, patient, short, slide_mm=0.0)["waypoints"]
+    out = _transfer(registry, template, patient, short)
+    before, after = _along_errors(kept, patient), _along_errors(out["waypoints"], patient)
+    assert before.mean() < -2.0  # medial of the truth
+    assert np.abs(after).mean() < 0.5 * np.abs(before).mean()
+    assert out["metrics"]["slid"] >= len(before) - 2
+    assert all(w.attrs.get("slide_mm", 0.0) >= 0 for w in out["waypoints"].waypoints)
+    surface = patient.get("gt_cartilage_surface").data
+    half = np.asarray(surface.point_data["fraction"]) < 0.5
+    half |= np.asarray(surface.point_data["label"]) == names["sternum"]
+    partial = _transfer(registry, template, patient, short, swept_face(patient, half))
+    assert partial["metrics"]["slid"] == 0
 
 
 def test_a_waypoint_the_sweep_cannot_confirm_is_unsafe(registry, subject):
