@@ -76,6 +76,13 @@ class TransferParams(ProbeParams):
         description="move a waypoint out along its space, by at most this, where the sweep "
         "shows a bounding cartilage reaching farther than the registered one (0: never)",
     )
+    start_margin_mm: float = Field(
+        1.0,
+        ge=0,
+        le=50,
+        description="flag 'medial_of_sweep' a waypoint less than this farther from the "
+        "sternum than where the sweep shows both its bounding cartilages begin",
+    )
     support_mm: float = Field(
         3.0, gt=0, le=50, description="a moved point is observed when P_us is this near"
     )

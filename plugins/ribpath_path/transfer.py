@@ -12,7 +12,9 @@ waypoint's share of the registered length. Each waypoint is checked against the 
 cloud: both bounding
 cartilages must be observed near it (support), by the patient's points of the same level where
 the sweep names levels (a side registered a whole level off lands on observed cartilage, but
-on the wrong one), and the probe must look through the window, with no observed bone in the
+on the wrong one), the waypoint must lie no nearer the sternum than where the sweep shows both
+bounding cartilages begin (nearer, the sweep shows no gap, and the cartilages converge on the
+sternum), and the probe must look through the window, with no observed bone in the
 (widened) beam under the central half of its aperture: the sweep sees a cartilage's front, and
 its unseen depth lies beside the bone it shows. That check can be told to count P_us bone
 only on pieces of some size, so that a speck of false cartilage in a space is no bone.
@@ -45,6 +47,7 @@ UNSAFE = {
     "central_bone",
     "refined_off_bone",
     "unconfirmed",
+    "medial_of_sweep",
     "no_direction",
 }
 MIN_PAIRS = 10  # patient points per bounding cartilage that the local refinement needs
@@ -305,6 +308,12 @@ def transfer(
                     move = min(move, local.slide_mm)
                     position = position + move * along
                     attrs["slide_mm"] = round(move, 3)
+            if (
+                all(len(x) >= EXTENT_POINTS for x in seen)
+                and position @ along
+                < max(np.percentile(x @ along, 1) for x in seen) + local.start_margin_mm
+            ):  # the sweep shows no gap there yet, where the cartilages converge on the sternum
+                flags.append("medial_of_sweep")
         if np.isfinite(fit) and fit > local.max_fit_mm:
             flags.append("non_rigid")
         if warp is not None:

@@ -339,6 +339,32 @@ def test_waypoints_move_out_along_cartilages_the_sweep_shows_longer(registry, su
     assert partial["metrics"]["slid"] == 0
 
 
+def test_a_waypoint_carried_nearer_the_sternum_than_the_sweep_shows_a_gap_is_unsafe(
+    registry, subject
+):
+    """A registration 12 mm to the right (LPS -x) carries the left waypoints towards the
+    sternum: the first of each left space then lies nearer it than where the sweep (the
+    front face outside the sternal notches) shows its two cartilages begin, where they
+    converge and the sweep shows no gap, and is flagged ``medial_of_sweep``, unsafe; the
+    right side, carried outwards, and the true map have none."""
+    template, patient, truth_map = subject
+    face = front_face(template.get("gt_cartilage_surface").data)
+    seen = labelled_points(
+        truth_map.apply(np.asarray(face.points)),
+        np.asarray(face.point_data["label"]),
+        label_names(face),
+    )
+    shift = np.eye(4)
+    shift[0, 3] = -12.0
+    out = _transfer(registry, template, patient, LinearTransform(truth_map.matrix @ shift), seen)
+    flagged = {w.id for w in out["waypoints"].waypoints if "medial_of_sweep" in w.attrs["flags"]}
+    assert {"L23-1", "L34-1", "L45-1"} <= flagged
+    assert all(i.startswith("L") for i in flagged)
+    assert all(w.safe is False for w in out["waypoints"].waypoints if w.id in flagged)
+    true = _transfer(registry, template, patient, truth_map, seen)["waypoints"].waypoints
+    assert not any("medial_of_sweep" in w.attrs["flags"] for w in true)
+
+
 def test_a_waypoint_the_sweep_cannot_confirm_is_unsafe(registry, subject):
     """A registration 6 mm head-wards of the truth, with the sweep's points where the truth
     puts them: the refinement finds no fit within its reach (4 mm), so nothing the sweep shows
