@@ -9,7 +9,9 @@ mm), ``--points`` points drawn from it with 0.2 mm noise, moved by a smooth warp
 probreg's bunny clouds (8,171 points, rows corresponding) come last. Every cloud is fitted by
 ``cpd_nonrigid`` with ``registration.cpd``'s defaults, all points at once (the fine level over
 every point, from a coarse level of 2,000); it prints the row error (the mean distance of each
-moved point to its partner) before and after, the largest one, and the seconds.
+moved point to its partner) before and after, the largest one, and the seconds; then the row
+error of a fit on ``--subsample`` random rows of both clouds (rows still corresponding, as
+``bench_cpd.py``'s peers get), and the full fit's error over that one's.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--points", type=int, default=23728)
+    ap.add_argument("--subsample", type=int, default=1500)
     args = ap.parse_args()
     names = ("beta", "lam", "w", "max_iterations", "tolerance", "max_points", "rank")
     fit_args = {k: getattr(CpdParams(), k) for k in names}
@@ -60,17 +63,23 @@ def main() -> None:
     clouds["probreg bunny"] = tuple(
         np.loadtxt(PEERS / f"probreg-bunny-{end}.txt") for end in ("x", "y")
     )
-    print("| cloud | points | row error before | after | largest after | seconds |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| cloud | points | row error before | after | largest after | seconds "
+        f"| {args.subsample:,} rows: after | full / subsample |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for name, (moving, fixed) in clouds.items():
         start = time.perf_counter()
         fit = cpd_nonrigid(moving, fixed, **fit_args)
         seconds = time.perf_counter() - start
         error = np.linalg.norm(fit(moving) - fixed, axis=1)
         before = np.linalg.norm(moving - fixed, axis=1).mean()
+        rows = np.random.default_rng(0).choice(len(moving), args.subsample, replace=False)
+        small = cpd_nonrigid(moving[rows], fixed[rows], **fit_args)
+        sub = np.linalg.norm(small(moving[rows]) - fixed[rows], axis=1).mean()
         print(
             f"| {name} | {len(moving):,} | {before:.3f} | {error.mean():.3f} "
-            f"| {error.max():.2f} | {seconds:.1f} |"
+            f"| {error.max():.2f} | {seconds:.1f} | {sub:.3f} | {error.mean() / sub:.2f} |"
         )
 
 
