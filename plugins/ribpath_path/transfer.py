@@ -234,7 +234,6 @@ def transfer(
     patient_tree = cKDTree(bone) if bone is not None and len(bone) else None
     support_tree = cKDTree(cartilage) if cartilage is not None and len(cartilage) else None
     sides = None if cartilage_names is None else np.array([_level_side(n) for n in cartilage_names])
-    value_of = {name: v for v, name in names.items()}
     out = []
     for w in path.waypoints:
         groups = _members(w, len(template), labels, names)
@@ -292,18 +291,12 @@ def transfer(
                 attrs["shift_mm"] = np.round(shift, 3).tolist()
             else:  # the sweep shows no fit of the space within reach: nothing confirms it
                 flags.append("unconfirmed")
-        named = [name for name, _ in groups if name is not None]
-        seen = [] if sides is None else [cartilage[cartilage_names == name] for name in named]
+        named = [(name, g) for name, g in groups if name is not None]
+        seen = [] if sides is None else [cartilage[cartilage_names == name] for name, _ in named]
         if aperture is not None and len(seen) == 2:
             along = aperture / np.linalg.norm(aperture)
             if local.slide_mm > 0:
-                move = slide(
-                    position,
-                    along,
-                    [moved[labels == value_of[name]] for name in named],
-                    seen,
-                    EXTENT_POINTS,
-                )
+                move = slide(position, along, [moved[g] for _, g in named], seen, EXTENT_POINTS)
                 if move:
                     move = min(move, local.slide_mm)
                     position = position + move * along

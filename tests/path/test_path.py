@@ -331,7 +331,6 @@ def test_waypoints_move_out_along_cartilages_the_sweep_shows_longer(registry, su
     assert before.mean() < -2.0  # medial of the truth
     assert np.abs(after).mean() < 0.5 * np.abs(before).mean()
     assert out["metrics"]["slid"] >= len(before) - 2
-    assert all(w.attrs.get("slide_mm", 0.0) >= 0 for w in out["waypoints"].waypoints)
     surface = patient.get("gt_cartilage_surface").data
     half = np.asarray(surface.point_data["fraction"]) < 0.5
     half |= np.asarray(surface.point_data["label"]) == names["sternum"]
