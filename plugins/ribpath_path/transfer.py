@@ -341,9 +341,9 @@ def transfer(
                     bracketed=win.bracketed,
                 )
                 flags += _window_flags(win)
-                if ("shift_mm" in attrs or "slide_mm" in attrs) and _window_flags(
+                if ("shift_mm" in attrs or "slide_mm" in attrs) and "over_bone" in _window_flags(
                     check(patient_tree, placed, beam, aperture, probe)
-                ):  # a registration slid along the space also looks like this
+                ):  # its own place's centre line on P_us bone: also what a slid registration does
                     flags.append("refined_off_bone")
             else:
                 flags.append("no_direction")

@@ -279,10 +279,9 @@ def test_the_transfer_puts_each_waypoint_where_the_sweep_shows_its_space(registr
     assert np.allclose(after[:, 0], before[:, 0], atol=1e-6)  # nothing along the space
     assert np.abs(after[:, 1]).mean() < 0.5 * np.abs(before[:, 1]).mean()  # across it
     assert np.linalg.norm(after, axis=1).mean() < np.linalg.norm(before, axis=1).mean() - 0.5
-    window = {"over_bone", "shadowed", "unbracketed", "central_bone"}
     for w, k in zip(moved.waypoints, kept.waypoints, strict=True):  # moved off P_us bone
-        assert ("refined_off_bone" in w.attrs["flags"]) == bool(window & set(k.attrs["flags"]))
-        assert w.safe is False or k.safe is True
+        assert ("refined_off_bone" in w.attrs["flags"]) == ("over_bone" in k.attrs["flags"])
+        assert w.safe is False or "over_bone" not in k.attrs["flags"]
     surface = patient.get("gt_cartilage_surface").data
     keep = (
         np.asarray(surface.point_data["label"])
