@@ -341,9 +341,9 @@ def transfer(
                     bracketed=win.bracketed,
                 )
                 flags += _window_flags(win)
-                if ("shift_mm" in attrs or "slide_mm" in attrs) and "over_bone" in _window_flags(
-                    check(patient_tree, placed, beam, aperture, probe)
-                ):  # its own place's centre line on P_us bone: also what a slid registration does
+                if ("shift_mm" in attrs or "slide_mm" in attrs) and not check(
+                    patient_tree, placed, beam, aperture, probe
+                ).centre_clear:  # the registration's centre line on P_us bone: or it slid
                     flags.append("refined_off_bone")
             else:
                 flags.append("no_direction")
