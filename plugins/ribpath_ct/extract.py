@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 import pyvista as pv
 import SimpleITK as sitk
-from scipy import ndimage
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
 
 from ribpath.geometry import nearest_distances
 from ribpath.scene import label_names, labelmap_names
@@ -314,9 +315,11 @@ def _cartilages_by_rib(smooth, cage, small_bone, allowed, body, depth, p, h, rim
 
 
 def _anterior_box(sternum: np.ndarray, shape: tuple[int, ...], h: float) -> tuple[slice, ...]:
-    """Where costal cartilages can be: around the sternum, out to the sides and down."""
+    """Where costal cartilages can be: around the sternum, out to the sides, and down to the
+    7th's costochondral junction, which lies up to 12 cm below the xiphoid (a fused lower
+    cartilage is split only at the ribs in view)."""
     zz, yy, xx = np.nonzero(sternum)
-    lo = [zz.min() - 60 / h, yy.min() - 10 / h, xx.mean() - 150 / h]
+    lo = [zz.min() - 120 / h, yy.min() - 10 / h, xx.mean() - 150 / h]
     hi = [zz.max() + 30 / h, yy.max() + 70 / h, xx.mean() + 150 / h]
     return tuple(
         slice(int(max(0, a)), int(min(n, b + 1))) for a, b, n in zip(lo, hi, shape, strict=True)
@@ -329,7 +332,7 @@ def _cartilages(smooth, sternum, cage, small_bone, allowed, p, h, rim):
     reach = _ball(max(1, round((CONTACT_MM + rim) / h)))
     st_zone = ndimage.binary_dilation(sternum, reach)
     cage_zone = ndimage.binary_dilation(cage, reach)
-    comp = _split_at_ribs(comp, cage_zone, h)
+    comp = _split_at_ribs(comp, cage_zone, h, st_zone)
     touch_st = np.unique(comp[st_zone & (comp > 0)])
     touch_cage = set(np.unique(comp[cage_zone & (comp > 0)]).tolist())
     st_x = np.nonzero(sternum)[2].mean()
@@ -383,9 +386,13 @@ def _nearest_rib(rib_lab: np.ndarray, box: tuple[slice, ...], h: float) -> np.nd
     return nearest[inner]
 
 
-def _split_at_ribs(comp: np.ndarray, cage_zone: np.ndarray, h: float) -> np.ndarray:
+def _split_at_ribs(
+    comp: np.ndarray, cage_zone: np.ndarray, h: float, end_zone: np.ndarray | None = None
+) -> np.ndarray:
     """Split components that join several ribs: cartilages fused by partial volume, or the
-    lower cartilages (5-7), which touch where they crowd into the sternum's lower end."""
+    lower cartilages (5-7), which touch where they crowd into the sternum's lower end.
+    With ``end_zone`` (the sternum's reach), each rib's marker runs on along its cartilage's
+    centre to the sternum, so a fused sternal end goes to the tube that leads into it."""
     out = comp.copy()
     next_id = int(comp.max()) + 1
     for c, box in enumerate(ndimage.find_objects(comp), start=1):
@@ -412,11 +419,65 @@ def _split_at_ribs(comp: np.ndarray, cage_zone: np.ndarray, h: float) -> np.ndar
         markers = np.zeros(mine.shape, np.uint16)
         for k, group in enumerate(seeds, start=1):
             markers[np.isin(contacts, [g + 1 for g in group])] = k
+        if end_zone is not None and (mine & end_zone[box]).any():
+            markers = _centre_markers(mine, markers, mine & end_zone[box])
         basins = _watershed(mine, markers)
         target = out[box]
         for k in range(2, len(seeds) + 1):
             target[mine & (basins == k)] = next_id
             next_id += 1
+    return out
+
+
+def _centre_markers(mine: np.ndarray, markers: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """Each marker extended along the cheapest path from it to ``end`` through ``mine``, a
+    step costing its length over the squared depth under the component's surface, so the
+    path keeps to the middle of its own tube. A voxel on several paths goes to the one that
+    reaches it cheapest: a lower cartilage that joins the one above runs on to the sternum
+    inside that one's tube, which stays that one's."""
+    depth = ndimage.distance_transform_edt(mine)
+    vox = np.argwhere(mine)
+    index = np.full(mine.shape, -1, np.int64)
+    index[mine] = np.arange(len(vox))
+    cost = 1.0 / np.maximum(depth[mine], 0.5) ** 2
+    rows, cols, weights = [], [], []
+    for step in np.ndindex(3, 3, 3):
+        o = np.array(step) - 1
+        if tuple(o) <= (0, 0, 0):  # each neighbour pair once
+            continue
+        q = vox + o
+        ok = np.all((q >= 0) & (q < mine.shape), axis=1)
+        j = np.full(len(vox), -1, np.int64)
+        j[ok] = index[tuple(q[ok].T)]
+        i = np.flatnonzero(j >= 0)
+        rows.append(i)
+        cols.append(j[i])
+        weights.append(np.linalg.norm(o) * (cost[i] + cost[j[i]]) / 2)
+    graph = sparse.csr_matrix(
+        (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(len(vox), len(vox)),
+    )
+    ends = index[end]
+    cheapest = np.full(mine.shape, np.inf)
+    out = markers.copy()
+    for k in range(1, int(markers.max()) + 1):
+        dist, pred, _ = csgraph.dijkstra(
+            graph,
+            directed=False,
+            indices=index[markers == k],
+            min_only=True,
+            return_predecessors=True,
+        )
+        node = int(ends[np.argmin(dist[ends])])
+        if not np.isfinite(dist[node]):
+            continue
+        path = [node]
+        while pred[path[-1]] >= 0:
+            path.append(int(pred[path[-1]]))
+        at = tuple(vox[path].T)
+        nearer = (dist[path] < cheapest[at]) & (markers[at] == 0)
+        sub = tuple(a[nearer] for a in at)
+        out[sub], cheapest[sub] = k, dist[path][nearer]
     return out
 
 

@@ -86,6 +86,33 @@ def test_any_direction_matrix_gives_the_same_cartilages(registry, template, extr
     assert out["metrics"]["dice_cartilage"] >= 0.88
 
 
+def test_cartilages_fused_at_the_sternum_part_along_their_own_tubes(registry):
+    """Where cartilages 5, 6 and 7 crowd into the sternum's lower end they fuse into one body
+    (template 7602): each must keep its own sternal end, not hand it to the one above."""
+    from ribpath.scene import labelmap_names
+
+    scene = run_source(registry, "phantom.template", {"seed": 7602})
+    out = _run(registry, scene)
+    ours = sitk.GetArrayFromImage(out["ct_labels"])
+    truth_img = attach_label_names(
+        scene.get("gt_labels").data, scene.get("gt_labels").meta["labels"]
+    )
+    truth = sitk.GetArrayFromImage(
+        sitk.Resample(truth_img, out["ct_labels"], sitk.Transform(), sitk.sitkNearestNeighbor, 0)
+    )
+    true_value = {n: v for v, n in labelmap_names(truth_img).items()}
+    our_value = {n: int(v) for v, n in out["meta"]["ct_labels"]["labels"].items()}
+    cartilage = np.isin(truth, [v for n, v in true_value.items() if n.startswith("cartilage_")])
+    for name in ("L5", "R5", "L6", "R6"):
+        mine = (ours == our_value[f"cartilage_{name}"]) & cartilage
+        own = truth[mine] == true_value[f"cartilage_{name}"]
+        assert own.mean() > 0.9, (name, own.mean())
+        recall = mine.sum() / (truth == true_value[f"cartilage_{name}"]).sum()
+        assert recall > 0.85, (name, recall)
+    assert out["metrics"]["dice_cartilage"] >= 0.90
+    assert out["metrics"]["chamfer_mm"] <= 0.5
+
+
 def test_cartilages_are_still_found_at_3mm(registry):
     coarse = run_source(registry, "phantom.template", {"seed": 32, "spacing_mm": 3.0})
     m = _run(registry, coarse)["metrics"]
