@@ -83,6 +83,13 @@ class TransferParams(ProbeParams):
         description="flag 'medial_of_sweep' a waypoint less than this farther from the "
         "sternum than where the sweep shows both its bounding cartilages begin",
     )
+    end_reach_mm: float = Field(
+        5.0,
+        ge=0,
+        le=100,
+        description="flag 'lateral_of_sweep' a waypoint more than this beyond where the sweep "
+        "shows the first of its two bounding cartilages end",
+    )
     support_mm: float = Field(
         3.0, gt=0, le=50, description="a moved point is observed when P_us is this near"
     )

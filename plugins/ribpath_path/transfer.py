@@ -48,6 +48,7 @@ UNSAFE = {
     "refined_off_bone",
     "unconfirmed",
     "medial_of_sweep",
+    "lateral_of_sweep",
     "no_direction",
 }
 MIN_PAIRS = 10  # patient points per bounding cartilage that the local refinement needs
@@ -251,6 +252,7 @@ def transfer(
         attrs = dict(w.attrs)
         attrs.pop("shift_mm", None)
         attrs.pop("slide_mm", None)
+        attrs.pop("beyond_sweep_mm", None)
         if len(idx) >= 3:
             m = kabsch(template[idx], moved[idx])
             fit = np.sqrt(
@@ -301,12 +303,17 @@ def transfer(
                     move = min(move, local.slide_mm)
                     position = position + move * along
                     attrs["slide_mm"] = round(move, 3)
-            if (
-                all(len(x) >= EXTENT_POINTS for x in seen)
-                and position @ along
-                < max(np.percentile(x @ along, 1) for x in seen) + local.start_margin_mm
-            ):  # the sweep shows no gap there yet, where the cartilages converge on the sternum
-                flags.append("medial_of_sweep")
+            if all(len(x) >= EXTENT_POINTS for x in seen):
+                if (
+                    position @ along
+                    < max(np.percentile(x @ along, 1) for x in seen) + local.start_margin_mm
+                ):  # the sweep shows no gap there yet, where the cartilages converge on the sternum
+                    flags.append("medial_of_sweep")
+                # how far beyond where the sweep shows the first of the two cartilages end
+                beyond = position @ along - min(np.percentile(x @ along, 99) for x in seen)
+                attrs["beyond_sweep_mm"] = round(float(beyond), 3)
+                if beyond > local.end_reach_mm:  # the sweep shows neither the gap there nor
+                    flags.append("lateral_of_sweep")  # the bone the beam would meet
         if np.isfinite(fit) and fit > local.max_fit_mm:
             flags.append("non_rigid")
         if warp is not None:

@@ -364,6 +364,36 @@ def test_a_waypoint_carried_nearer_the_sternum_than_the_sweep_shows_a_gap_is_uns
     assert not any("medial_of_sweep" in w.attrs["flags"] for w in true)
 
 
+def test_a_waypoint_carried_beyond_where_the_sweep_shows_its_space_is_unsafe(registry, subject):
+    """A registration 12 mm to the left (LPS +x) carries the left waypoints outwards: the last
+    of each left space then lies more than ``end_reach_mm`` beyond where the sweep shows the
+    first of its two cartilages end, where the sweep shows neither the gap nor the bone the
+    beam would meet, and is flagged ``lateral_of_sweep``, unsafe; the right side, carried
+    towards the sternum, and the true map have none."""
+    template, patient, truth_map = subject
+    face = front_face(template.get("gt_cartilage_surface").data)
+    seen = labelled_points(
+        truth_map.apply(np.asarray(face.points)),
+        np.asarray(face.point_data["label"]),
+        label_names(face),
+    )
+    shift = np.eye(4)
+    shift[0, 3] = 12.0
+    out = _transfer(registry, template, patient, LinearTransform(truth_map.matrix @ shift), seen)
+    waypoints = out["waypoints"].waypoints
+    flagged = {w.id for w in waypoints if "lateral_of_sweep" in w.attrs["flags"]}
+    last = {}
+    for w in waypoints:
+        space, _, k = w.id.rpartition("-")
+        last[space] = max(last.get(space, 0), int(k))
+    assert {f"{s}-{k}" for s, k in last.items() if s.startswith("L")} <= flagged
+    assert all(i.startswith("L") for i in flagged)
+    assert all(w.safe is False for w in waypoints if w.id in flagged)
+    true = _transfer(registry, template, patient, truth_map, seen)["waypoints"].waypoints
+    assert not any("lateral_of_sweep" in w.attrs["flags"] for w in true)
+    assert max(w.attrs["beyond_sweep_mm"] for w in true) < 5.0
+
+
 def test_a_waypoint_the_sweep_cannot_confirm_is_unsafe(registry, subject):
     """A registration 6 mm head-wards of the truth, with the sweep's points where the truth
     puts them: the refinement finds no fit within its reach (4 mm), so nothing the sweep shows
