@@ -315,9 +315,9 @@ def _cartilages_by_rib(smooth, cage, small_bone, allowed, body, depth, p, h, rim
 
 
 def _anterior_box(sternum: np.ndarray, shape: tuple[int, ...], h: float) -> tuple[slice, ...]:
-    """Where costal cartilages can be: around the sternum, out to the sides, and down to the
-    7th's costochondral junction, which lies up to 12 cm below the xiphoid (a fused lower
-    cartilage is split only at the ribs in view)."""
+    """Where costal cartilages can be: around the sternum, out to the sides, and 12 cm down,
+    so the lower cartilages' rib junctions are in the box (a fused lower cartilage is split
+    only at the ribs in view)."""
     zz, yy, xx = np.nonzero(sternum)
     lo = [zz.min() - 120 / h, yy.min() - 10 / h, xx.mean() - 150 / h]
     hi = [zz.max() + 30 / h, yy.max() + 70 / h, xx.mean() + 150 / h]

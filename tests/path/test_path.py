@@ -338,6 +338,23 @@ def test_waypoints_move_out_along_cartilages_the_sweep_shows_longer(registry, su
     assert partial["metrics"]["slid"] == 0
 
 
+def _front_seen(template, truth_map):
+    """The sweep as the template's front face where the truth puts it, levels named."""
+    face = front_face(template.get("gt_cartilage_surface").data)
+    return labelled_points(
+        truth_map.apply(np.asarray(face.points)),
+        np.asarray(face.point_data["label"]),
+        label_names(face),
+    )
+
+
+def _shifted_x(truth_map, dx: float) -> LinearTransform:
+    """The true map followed by a shift of ``dx`` mm along LPS x."""
+    shift = np.eye(4)
+    shift[0, 3] = dx
+    return LinearTransform(truth_map.matrix @ shift)
+
+
 def test_a_waypoint_carried_nearer_the_sternum_than_the_sweep_shows_a_gap_is_unsafe(
     registry, subject
 ):
@@ -347,15 +364,8 @@ def test_a_waypoint_carried_nearer_the_sternum_than_the_sweep_shows_a_gap_is_uns
     converge and the sweep shows no gap, and is flagged ``medial_of_sweep``, unsafe; the
     right side, carried outwards, and the true map have none."""
     template, patient, truth_map = subject
-    face = front_face(template.get("gt_cartilage_surface").data)
-    seen = labelled_points(
-        truth_map.apply(np.asarray(face.points)),
-        np.asarray(face.point_data["label"]),
-        label_names(face),
-    )
-    shift = np.eye(4)
-    shift[0, 3] = -12.0
-    out = _transfer(registry, template, patient, LinearTransform(truth_map.matrix @ shift), seen)
+    seen = _front_seen(template, truth_map)
+    out = _transfer(registry, template, patient, _shifted_x(truth_map, -12.0), seen)
     flagged = {w.id for w in out["waypoints"].waypoints if "medial_of_sweep" in w.attrs["flags"]}
     assert {"L23-1", "L34-1", "L45-1"} <= flagged
     assert all(i.startswith("L") for i in flagged)
@@ -371,15 +381,8 @@ def test_a_waypoint_carried_beyond_where_the_sweep_shows_its_space_is_unsafe(reg
     beam would meet, and is flagged ``lateral_of_sweep``, unsafe; the right side, carried
     towards the sternum, and the true map have none."""
     template, patient, truth_map = subject
-    face = front_face(template.get("gt_cartilage_surface").data)
-    seen = labelled_points(
-        truth_map.apply(np.asarray(face.points)),
-        np.asarray(face.point_data["label"]),
-        label_names(face),
-    )
-    shift = np.eye(4)
-    shift[0, 3] = 12.0
-    out = _transfer(registry, template, patient, LinearTransform(truth_map.matrix @ shift), seen)
+    seen = _front_seen(template, truth_map)
+    out = _transfer(registry, template, patient, _shifted_x(truth_map, 12.0), seen)
     waypoints = out["waypoints"].waypoints
     flagged = {w.id for w in waypoints if "lateral_of_sweep" in w.attrs["flags"]}
     last = {}
