@@ -8,6 +8,10 @@ is the phantom's own: a thin-plate spline (SciPy ``RBFInterpolator``) through th
 correspondences of the two true surfaces (row ``i`` of both is one anatomical point). The
 planned path goes through the usual transfer and evaluation, so what is left is the error of
 planning on P_ct and of the 20 mm sphere transfer, not of any registration method.
+
+It also checks each patient's true waypoints themselves with the evaluation's probe: how many
+are in the window, and how many of those a slide of 1 or 2 mm along or across the space takes
+out of it (the registration's own error is about that).
 """
 
 from __future__ import annotations
@@ -16,9 +20,14 @@ import argparse
 
 import numpy as np
 from scipy.interpolate import RBFInterpolator
+from scipy.spatial import cKDTree
 
 from ribpath.scene import DisplacementFieldTransform, Scene
 from ribpath_cohort.benchmark import Cohort, prepare_patient, prepare_template, transfer_with
+from ribpath_path.params import EvaluationParams
+from ribpath_path.window import Probe, check, probe_frame
+
+SLIDES_MM = (1.0, 2.0)  # the dense graph's error is about this across and along the space
 
 
 def true_map(template: np.ndarray, patient: np.ndarray, count: int = 4000):
@@ -34,6 +43,34 @@ def true_map(template: np.ndarray, patient: np.ndarray, count: int = 4000):
     return lambda q: np.asarray(q, float) + spline(np.asarray(q, float))
 
 
+def margin(tree: cKDTree, w, probe: Probe, axis: int) -> float:
+    """How far (mm, in 0.5 mm steps up to 5) the probe at a true waypoint slides along its
+    aperture (axis 0) or across it (axis 1), either way, before it leaves the window."""
+    aperture = np.asarray(w.attrs["aperture"], float)
+    step = probe_frame(w.direction, aperture)[axis]
+    for d in np.arange(0.5, 5.01, 0.5):
+        for sign in (1, -1):
+            moved = w.position + sign * d * step
+            if check(tree, moved, w.direction, aperture, probe).status != "in":
+                return float(d)
+    return float("inf")
+
+
+def own_window(truth, surface: np.ndarray, probe: Probe) -> tuple[int, np.ndarray]:
+    """Over a patient's own true waypoints: how many are judged, and for each one in the window
+    its margins (mm) along and across the space."""
+    tree = cKDTree(surface)
+    judged, margins = 0, []
+    for w in truth.waypoints:
+        if w.direction is None or "aperture" not in w.attrs:
+            continue
+        judged += 1
+        aperture = np.asarray(w.attrs["aperture"], float)
+        if check(tree, w.position, w.direction, aperture, probe).status == "in":
+            margins.append((margin(tree, w, probe, 0), margin(tree, w, probe, 1)))
+    return judged, np.asarray(margins).reshape(-1, 2)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=3)
@@ -43,6 +80,19 @@ def main() -> None:
     c = Cohort.of(a.seed, a.templates, a.patients, methods=(), segmentations=())
     templates = {t: prepare_template(c, t) for t in c.templates}
     patients = {p: prepare_patient(c, p, "usseg.ground-truth") for p in c.patients}
+    for p, pp in patients.items():
+        scene = Scene(pp["nodes"])
+        judged, margins = own_window(
+            scene.get("gt_waypoints").data,
+            np.asarray(scene.get("gt_cartilage_surface").data.points),
+            EvaluationParams().probe(),
+        )
+        out = [f"{(margins[:, axis] <= d).sum()} / {d:g} mm" for axis in (0, 1) for d in SLIDES_MM]
+        print(
+            f"patient {p}: its own true waypoints in the window {len(margins)} of {judged}; "
+            f"of those, out of it after a slide along the space {out[0]}, {out[1]}; "
+            f"across it {out[2]}, {out[3]}"
+        )
     errors = []
     print("| template | patient | mean (mm) | max | in window |\n|---|---|---|---|---|")
     for t, tp in templates.items():
