@@ -44,11 +44,12 @@ def true_map(template: np.ndarray, patient: np.ndarray, count: int = 4000):
 
 
 def margin(tree: cKDTree, w, probe: Probe, axis: int) -> float:
-    """How far (mm, in 0.5 mm steps up to 5) the probe at a true waypoint slides along its
-    aperture (axis 0) or across it (axis 1), either way, before it leaves the window."""
+    """How far (mm, in 0.5 mm steps up to the largest of SLIDES_MM) the probe at a true
+    waypoint slides along its aperture (axis 0) or across it (axis 1), either way, before it
+    leaves the window; inf if it stays in."""
     aperture = np.asarray(w.attrs["aperture"], float)
     step = probe_frame(w.direction, aperture)[axis]
-    for d in np.arange(0.5, 5.01, 0.5):
+    for d in np.arange(0.5, max(SLIDES_MM) + 0.01, 0.5):
         for sign in (1, -1):
             moved = w.position + sign * d * step
             if check(tree, moved, w.direction, aperture, probe).status != "in":

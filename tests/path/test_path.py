@@ -394,7 +394,7 @@ def test_a_waypoint_carried_beyond_where_the_sweep_shows_its_space_is_unsafe(reg
     assert all(w.safe is False for w in waypoints if w.id in flagged)
     true = _transfer(registry, template, patient, truth_map, seen)["waypoints"].waypoints
     assert not any("lateral_of_sweep" in w.attrs["flags"] for w in true)
-    assert max(w.attrs["beyond_sweep_mm"] for w in true) < 5.0
+    assert max(w.attrs["beyond_sweep_mm"] for w in true) < TransferParams().end_reach_mm
 
 
 def test_a_waypoint_the_sweep_cannot_confirm_is_unsafe(registry, subject):
