@@ -3,7 +3,9 @@ docs/benchmarks.md: one row per method and mask kind, best mean first.
 
     python benchmarks/cohort_table.py cohort.json
 
-"pairs > 4 mm" counts pairs whose mean is above 4 mm; "false alarms" counts truly-in
+"pairs > 4 mm" counts pairs whose mean is above 4 mm; "in window" is the share of transferred
+waypoints truly in the window, with the share of the true waypoints themselves after it (what
+a perfect registration would reach; older JSON lacks it); "false alarms" counts truly-in
 waypoints flagged unsafe, of the "truly in" printed under the table.
 """
 
@@ -19,7 +21,7 @@ MASKS = {"usseg.ground-truth": "true", "usseg.cusnet": "CUS-Net"}
 def rows(cohort: dict) -> list[str]:
     """The table's lines, header first, then what each row's false alarms are out of."""
     out = [
-        "| method | masks | mean (mm) | SD | max | pairs > 4 mm | in window "
+        "| method | masks | mean (mm) | SD | max | pairs > 4 mm | in window (true waypoints) "
         "| truly outside / flagged | unknown / flagged | false alarms |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -33,9 +35,13 @@ def rows(cohort: dict) -> list[str]:
         waypoints = sum(len(p["per_waypoint_mm"]) for p in pairs)
         inside = waypoints - r["outside_window"] - r["unknown_window"]
         truly_in.append(f"{name} ({masks}): {alarms} of {inside} truly in")
+        own = r.get("truth_in_window_rate")
+        window = f"{100 * r['in_window_rate']:.1f}%" + (
+            "" if own is None else f" ({100 * own:.1f}%)"
+        )
         out.append(
             f"| {name} | {masks} | {r['mean_mm']:.2f} | {r['sd_mm']:.2f} | {r['max_mm']:.2f} "
-            f"| {over} / {len(pairs)} | {100 * r['in_window_rate']:.1f}% "
+            f"| {over} / {len(pairs)} | {window} "
             f"| {r['outside_window']} / {r['outside_flagged']} "
             f"| {r['unknown_window']} / {r['unknown_flagged']} | {alarms} |"
         )

@@ -190,6 +190,7 @@ def _score_pair(
         "max_mm": err.get("max"),
         "per_waypoint_mm": err.get("per_waypoint", []),
         "in_window_rate": table.get("in_window_rate"),
+        "truth_in_window_rate": table.get("truth_in_window_rate"),
         "outside_window": table.get("outside_window"),
         "outside_flagged": table.get("outside_flagged"),
         "unknown_window": table.get("unknown_window"),
@@ -313,6 +314,9 @@ def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
                 continue
             errs = np.concatenate([r["per_waypoint_mm"] for r in rows])
             windows = [r["in_window_rate"] for r in rows if r["in_window_rate"] is not None]
+            own = [
+                r["truth_in_window_rate"] for r in rows if r.get("truth_in_window_rate") is not None
+            ]
             methods[key] = {
                 "method": m,
                 "segmentation": s,
@@ -321,6 +325,7 @@ def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
                 "max_mm": float(errs.max()),
                 "median_mm": float(np.median(errs)),
                 "in_window_rate": float(np.mean(windows)) if windows else None,
+                "truth_in_window_rate": float(np.mean(own)) if own else None,
                 "outside_window": sum(r["outside_window"] or 0 for r in rows),
                 "outside_flagged": sum(r["outside_flagged"] or 0 for r in rows),
                 "unknown_window": sum(r.get("unknown_window") or 0 for r in rows),
@@ -377,6 +382,7 @@ def pairs_csv(summary: dict[str, Any]) -> str:
         "sd_mm",
         "max_mm",
         "in_window_rate",
+        "truth_in_window_rate",
         "outside_window",
         "outside_flagged",
         "unknown_window",
@@ -486,6 +492,8 @@ def command(args: argparse.Namespace, registry: Registry) -> int:
     for k in summary["ranking"]:
         m = summary["methods"][k]
         window = "" if m["in_window_rate"] is None else f", in window {m['in_window_rate']:.1%}"
+        if m.get("truth_in_window_rate") is not None:
+            window += f" (the true waypoints {m['truth_in_window_rate']:.1%})"
         console.print(
             f"{k}: {m['mean_mm']:.2f} ± {m['sd_mm']:.2f} mm (max {m['max_mm']:.2f}){window}, "
             f"{m['seconds_mean']:.2f} s"

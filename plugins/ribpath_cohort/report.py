@@ -65,6 +65,9 @@ def sections(summary: dict[str, Any]) -> list[ReportSection]:
                 "median": round(m["median_mm"], 2),
                 "max": round(m["max_mm"], 2),
                 "in window": "" if m["in_window_rate"] is None else f"{m['in_window_rate']:.1%}",
+                "true waypoints in window": ""
+                if m.get("truth_in_window_rate") is None
+                else f"{m['truth_in_window_rate']:.1%}",
                 "outside / flagged": f"{m['outside_window']} / {m['outside_flagged']}",
                 "unknown / flagged": f"{m.get('unknown_window', 0)} / "
                 f"{m.get('unknown_flagged', 0)}",

@@ -5,6 +5,9 @@ window is checked again, now against the true cartilage and sternum surface: eac
 truly in the window, outside it, or unknown (a clear beam with no bone on one side in reach,
 as when a registration lands far off the patient). ``in_window_rate`` counts only the first;
 the flags are scored on whether they caught every waypoint that is not truly in the window.
+``truth_in_window_rate`` checks the true waypoints themselves, each with its own beam and
+aperture: the share a perfect registration would reach, since the planning rule does not put
+every true waypoint of every anatomy in its window.
 """
 
 from __future__ import annotations
@@ -73,6 +76,13 @@ def score_path(path: Path, truth: Path, surface: np.ndarray | None, probe: Probe
         out["outside_flagged"] = sum(r["safe"] is False for r in off if r["window"] == "outside")
         out["unknown_flagged"] = sum(r["safe"] is False for r in off if r["window"] == "unknown")
         out["false_alarms"] = sum(r["safe"] is False for r in judged if r["window"] == "in")
+        own = [true[r["id"]] for r in judged]
+        if all(w.direction is not None and "aperture" in w.attrs for w in own):
+            out["truth_in_window_rate"] = sum(
+                check(tree, w.position, w.direction, np.asarray(w.attrs["aperture"]), probe).status
+                == "in"
+                for w in own
+            ) / len(own)
     return out
 
 

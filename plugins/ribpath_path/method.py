@@ -144,6 +144,8 @@ def run_evaluation(inputs: Mapping[str, Any], p: EvaluationParams) -> dict[str, 
     metrics = {"path_error_mean_mm": err["mean"], "path_error_max_mm": err["max"]}
     if "in_window_rate" in table:
         metrics["in_window_rate"] = table["in_window_rate"]
+    if "truth_in_window_rate" in table:
+        metrics["truth_in_window_rate"] = table["truth_in_window_rate"]
     if "surface_error_mm" in table:
         metrics["surface_error_mean_mm"] = table["surface_error_mm"]["mean"]
     return {"table": table, "metrics": metrics}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from scipy.spatial import cKDTree
 from ribpath.errors import RibpathError
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
-from ribpath.scene import LinearTransform, label_names, labelled_points
+from ribpath.scene import LinearTransform, Path, label_names, labelled_points
 from ribpath_path.params import TransferParams
 from ribpath_path.transfer import UNSAFE
 
@@ -161,6 +162,30 @@ def test_the_true_map_transfers_every_waypoint_safe_and_in_the_window(registry, 
     table = _evaluate(registry, patient, out["waypoints"])
     assert table["path_error_mm"]["mean"] < 1.5  # the planning error alone
     assert table["in_window_rate"] == 1.0
+    assert table["truth_in_window_rate"] == 1.0
+
+
+def test_the_evaluation_reports_how_many_true_waypoints_are_themselves_in_the_window(
+    registry, subject
+):
+    """The ceiling a perfect registration reaches: a true waypoint the planning rule put over
+    bone counts against the truth's own share, and the path that is the truth scores it."""
+    _, patient, _ = subject
+    truth = patient.get("gt_waypoints").data
+    surface = patient.get("gt_cartilage_surface").data
+    bone = np.asarray(surface.points)
+    first = truth.waypoints[0]
+    onto = bone[np.argmin(np.linalg.norm(bone - first.position, axis=1))]
+    moved = Path([replace(first, position=onto), *truth.waypoints[1:]])
+    table = _run(
+        registry,
+        "evaluation.ground-truth",
+        {"waypoints": moved, "gt_waypoints": moved, "gt_surface": surface},
+    )["table"]
+    n = len(truth.waypoints)
+    assert table["truth_in_window_rate"] == pytest.approx((n - 1) / n)
+    assert table["in_window_rate"] == table["truth_in_window_rate"]
+    assert table["path_error_mm"]["max"] == 0.0
 
 
 def test_a_bad_transform_gets_every_waypoint_off_the_window_flagged(registry, subject):
