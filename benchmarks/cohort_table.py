@@ -4,9 +4,11 @@ docs/benchmarks.md: one row per method and mask kind, best mean first.
     python benchmarks/cohort_table.py cohort.json
 
 "pairs > 4 mm" counts pairs whose mean is above 4 mm; "in window" is the share of transferred
-waypoints truly in the window, with the share of the true waypoints themselves after it (what
-a perfect registration would reach; older JSON lacks it); "false alarms" counts truly-in
-waypoints flagged unsafe, of the "truly in" printed under the table.
+waypoints truly in the window, "true waypoints in window" that of the true waypoints themselves
+(what a perfect registration would reach) and "in window where the truth is" the first share
+over the waypoints whose true place is in the window (a dash: JSON made before these keys);
+"false alarms" counts truly-in waypoints flagged unsafe, of the "truly in" printed under the
+table.
 """
 
 from __future__ import annotations
@@ -16,14 +18,21 @@ import json
 from pathlib import Path
 
 MASKS = {"usseg.ground-truth": "true", "usseg.cusnet": "CUS-Net"}
+RATES = ("in_window_rate", "truth_in_window_rate", "in_window_where_truth_is_rate")
+
+
+def _share(rate: float | None) -> str:
+    """A rate as a percentage; a dash where the JSON has none (made before the key existed)."""
+    return "-" if rate is None else f"{100 * rate:.1f}%"
 
 
 def rows(cohort: dict) -> list[str]:
     """The table's lines, header first, then what each row's false alarms are out of."""
     out = [
-        "| method | masks | mean (mm) | SD | max | pairs > 4 mm | in window (true waypoints) "
+        "| method | masks | mean (mm) | SD | max | pairs > 4 mm | in window "
+        "| true waypoints in window | in window where the truth is "
         "| truly outside / flagged | unknown / flagged | false alarms |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     truly_in = []
     for r in sorted(cohort["methods"].values(), key=lambda r: r["mean_mm"]):
@@ -35,10 +44,7 @@ def rows(cohort: dict) -> list[str]:
         waypoints = sum(len(p["per_waypoint_mm"]) for p in pairs)
         inside = waypoints - r["outside_window"] - r["unknown_window"]
         truly_in.append(f"{name} ({masks}): {alarms} of {inside} truly in")
-        own = r.get("truth_in_window_rate")
-        window = f"{100 * r['in_window_rate']:.1f}%" + (
-            "" if own is None else f" ({100 * own:.1f}%)"
-        )
+        window = " | ".join(_share(r.get(k)) for k in RATES)
         out.append(
             f"| {name} | {masks} | {r['mean_mm']:.2f} | {r['sd_mm']:.2f} | {r['max_mm']:.2f} "
             f"| {over} / {len(pairs)} | {window} "

@@ -191,6 +191,7 @@ def _score_pair(
         "per_waypoint_mm": err.get("per_waypoint", []),
         "in_window_rate": table.get("in_window_rate"),
         "truth_in_window_rate": table.get("truth_in_window_rate"),
+        "in_window_where_truth_is_rate": table.get("in_window_where_truth_is_rate"),
         "outside_window": table.get("outside_window"),
         "outside_flagged": table.get("outside_flagged"),
         "unknown_window": table.get("unknown_window"),
@@ -299,6 +300,15 @@ def run_dask(
             cluster.close()
 
 
+WINDOW_RATES = ("in_window_rate", "truth_in_window_rate", "in_window_where_truth_is_rate")
+
+
+def _mean_of(rows: list[dict], key: str) -> float | None:
+    """The mean of a per-pair rate over the pairs that have it (None: none has)."""
+    values = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.mean(values)) if values else None
+
+
 def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
     """The benchmark JSON: per method its error statistics over all pairs and waypoints, the
     Table III matrix (template x patient, mean (SD)), and every pair."""
@@ -313,10 +323,6 @@ def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
                 methods[key] = {"method": m, "segmentation": s, "failed": every, "pairs": []}
                 continue
             errs = np.concatenate([r["per_waypoint_mm"] for r in rows])
-            windows = [r["in_window_rate"] for r in rows if r["in_window_rate"] is not None]
-            own = [
-                r["truth_in_window_rate"] for r in rows if r.get("truth_in_window_rate") is not None
-            ]
             methods[key] = {
                 "method": m,
                 "segmentation": s,
@@ -324,8 +330,7 @@ def summarise(c: Cohort, raw: dict[str, Any]) -> dict[str, Any]:
                 "sd_mm": float(errs.std()),
                 "max_mm": float(errs.max()),
                 "median_mm": float(np.median(errs)),
-                "in_window_rate": float(np.mean(windows)) if windows else None,
-                "truth_in_window_rate": float(np.mean(own)) if own else None,
+                **{k: _mean_of(rows, k) for k in WINDOW_RATES},
                 "outside_window": sum(r["outside_window"] or 0 for r in rows),
                 "outside_flagged": sum(r["outside_flagged"] or 0 for r in rows),
                 "unknown_window": sum(r.get("unknown_window") or 0 for r in rows),
@@ -383,6 +388,7 @@ def pairs_csv(summary: dict[str, Any]) -> str:
         "max_mm",
         "in_window_rate",
         "truth_in_window_rate",
+        "in_window_where_truth_is_rate",
         "outside_window",
         "outside_flagged",
         "unknown_window",

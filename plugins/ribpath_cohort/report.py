@@ -53,6 +53,10 @@ def box_plot(summary: dict[str, Any]) -> bytes:
     return fig_png(fig)
 
 
+def _share(rate: float | None) -> str:
+    return "" if rate is None else f"{rate:.1%}"
+
+
 def sections(summary: dict[str, Any]) -> list[ReportSection]:
     rows = []
     for k in summary["ranking"]:
@@ -64,10 +68,9 @@ def sections(summary: dict[str, Any]) -> list[ReportSection]:
                 "SD": round(m["sd_mm"], 2),
                 "median": round(m["median_mm"], 2),
                 "max": round(m["max_mm"], 2),
-                "in window": "" if m["in_window_rate"] is None else f"{m['in_window_rate']:.1%}",
-                "true waypoints in window": ""
-                if m.get("truth_in_window_rate") is None
-                else f"{m['truth_in_window_rate']:.1%}",
+                "in window": _share(m["in_window_rate"]),
+                "true waypoints in window": _share(m.get("truth_in_window_rate")),
+                "in window where the truth is": _share(m.get("in_window_where_truth_is_rate")),
                 "outside / flagged": f"{m['outside_window']} / {m['outside_flagged']}",
                 "unknown / flagged": f"{m.get('unknown_window', 0)} / "
                 f"{m.get('unknown_flagged', 0)}",

@@ -7,7 +7,8 @@ as when a registration lands far off the patient). ``in_window_rate`` counts onl
 the flags are scored on whether they caught every waypoint that is not truly in the window.
 ``truth_in_window_rate`` checks the true waypoints themselves, each with its own beam and
 aperture: the share a perfect registration would reach, since the planning rule does not put
-every true waypoint of every anatomy in its window.
+every true waypoint of every anatomy in its window; ``in_window_where_truth_is_rate`` is the
+share in the window of the waypoints whose true place is.
 """
 
 from __future__ import annotations
@@ -78,11 +79,14 @@ def score_path(path: Path, truth: Path, surface: np.ndarray | None, probe: Probe
         out["false_alarms"] = sum(r["safe"] is False for r in judged if r["window"] == "in")
         own = [true[r["id"]] for r in judged]
         if all(w.direction is not None and "aperture" in w.attrs for w in own):
-            out["truth_in_window_rate"] = sum(
+            truly = [
                 check(tree, w.position, w.direction, np.asarray(w.attrs["aperture"]), probe).status
                 == "in"
                 for w in own
-            ) / len(own)
+            ]
+            out["truth_in_window_rate"] = sum(truly) / len(own)
+            both = [r["window"] == "in" for r, t in zip(judged, truly, strict=True) if t]
+            out["in_window_where_truth_is_rate"] = sum(both) / len(both) if both else None
     return out
 
 

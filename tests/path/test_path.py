@@ -169,23 +169,28 @@ def test_the_evaluation_reports_how_many_true_waypoints_are_themselves_in_the_wi
     registry, subject
 ):
     """The ceiling a perfect registration reaches: a true waypoint the planning rule put over
-    bone counts against the truth's own share, and the path that is the truth scores it."""
+    bone counts against the truth's own share, the path that is the truth reaches it, and a
+    path that puts one more waypoint on bone misses one of the waypoints whose truth is in."""
     _, patient, _ = subject
-    truth = patient.get("gt_waypoints").data
+    truth = patient.get("gt_waypoints").data.waypoints
     surface = patient.get("gt_cartilage_surface").data
     bone = np.asarray(surface.points)
-    first = truth.waypoints[0]
-    onto = bone[np.argmin(np.linalg.norm(bone - first.position, axis=1))]
-    moved = Path([replace(first, position=onto), *truth.waypoints[1:]])
-    table = _run(
-        registry,
-        "evaluation.ground-truth",
-        {"waypoints": moved, "gt_waypoints": moved, "gt_surface": surface},
-    )["table"]
-    n = len(truth.waypoints)
-    assert table["truth_in_window_rate"] == pytest.approx((n - 1) / n)
-    assert table["in_window_rate"] == table["truth_in_window_rate"]
-    assert table["path_error_mm"]["max"] == 0.0
+
+    def on_bone(w):
+        return replace(w, position=bone[np.argmin(np.linalg.norm(bone - w.position, axis=1))])
+
+    planned = Path([on_bone(truth[0]), *truth[1:]])  # a true waypoint the rule put on bone
+    worse = Path([planned.waypoints[0], on_bone(truth[1]), *truth[2:]])
+    n = len(truth)
+    for path, inside, where_truth_is in ((planned, n - 1, 1.0), (worse, n - 2, (n - 2) / (n - 1))):
+        table = _run(
+            registry,
+            "evaluation.ground-truth",
+            {"waypoints": path, "gt_waypoints": planned, "gt_surface": surface},
+        )["table"]
+        assert table["truth_in_window_rate"] == pytest.approx((n - 1) / n)
+        assert table["in_window_rate"] == pytest.approx(inside / n)
+        assert table["in_window_where_truth_is_rate"] == pytest.approx(where_truth_is)
 
 
 def test_a_bad_transform_gets_every_waypoint_off_the_window_flagged(registry, subject):
