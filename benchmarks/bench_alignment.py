@@ -221,7 +221,11 @@ def run_pair(
                 frame = probe_frame(w.direction, np.asarray(w.attrs["aperture"]))
                 pose["error_probe_mm"] = (frame @ (w.position - true[w.id].position)).tolist()
             rows.append({**r, **pose, "flags": w.attrs.get("flags", []), "attrs": _plain(w.attrs)})
-        out[method] = {"mean_mm": table["path_error_mm"]["mean"], "waypoints": rows}
+        out[method] = {
+            "mean_mm": table["path_error_mm"]["mean"],
+            "waypoints": rows,
+            **{k: table.get(k) for k in ("truth_in_window_rate", "in_window_where_truth_is_rate")},
+        }
     return out
 
 
@@ -280,10 +284,10 @@ def main() -> None:
                 line = "  ".join(f"{m} {r[m]['mean_mm']:6.2f}" for m in methods)
                 print(f"{seed} {t} {p}  {line}", flush=True)
     print(
-        "\n| method | mean (mm) | pairs > 4 mm | max pair | in window | truly off / flagged "
-        "| truly in / flagged (false alarms) |"
+        "\n| method | mean (mm) | pairs > 4 mm | max pair | in window | in window where the "
+        "truth is | truly off / flagged | truly in / flagged (false alarms) |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for m in methods:
         means = np.array([r[m]["mean_mm"] for r in results])
         rows = [w for r in results for w in r[m]["waypoints"]]
@@ -291,10 +295,12 @@ def main() -> None:
         flagged = sum(w["safe"] is False for w in off)
         good = [w for w in rows if w.get("window") == "in"]
         alarms = sum(w["safe"] is False for w in good)
+        truly = [w for w in rows if w.get("truth_window") == "in"]
+        where = sum(w["window"] == "in" for w in truly)
         print(
             f"| {m} | {means.mean():.2f} | {(means > 4).sum()} | {means.max():.2f} | "
-            f"{len(good) / max(len(rows), 1):.1%} | {len(off)} / {flagged} | "
-            f"{len(good)} / {alarms} |"
+            f"{len(good) / max(len(rows), 1):.1%} | {where} of {len(truly)} | "
+            f"{len(off)} / {flagged} | {len(good)} / {alarms} |"
         )
     print("\nmean |error| in the probe's frame (mm): along the space, across it, in depth")
     for m in methods:

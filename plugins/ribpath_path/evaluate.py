@@ -79,14 +79,14 @@ def score_path(path: Path, truth: Path, surface: np.ndarray | None, probe: Probe
         out["false_alarms"] = sum(r["safe"] is False for r in judged if r["window"] == "in")
         own = [true[r["id"]] for r in judged]
         if all(w.direction is not None and "aperture" in w.attrs for w in own):
-            truly = [
-                check(tree, w.position, w.direction, np.asarray(w.attrs["aperture"]), probe).status
-                == "in"
-                for w in own
-            ]
-            out["truth_in_window_rate"] = sum(truly) / len(own)
-            both = [r["window"] == "in" for r, t in zip(judged, truly, strict=True) if t]
-            out["in_window_where_truth_is_rate"] = sum(both) / len(both) if both else None
+            for r, w in zip(judged, own, strict=True):
+                aperture = np.asarray(w.attrs["aperture"])
+                r["truth_window"] = check(tree, w.position, w.direction, aperture, probe).status
+            truly = [r for r in judged if r["truth_window"] == "in"]
+            out["truth_in_window_rate"] = len(truly) / len(judged)
+            out["in_window_where_truth_is_rate"] = (
+                sum(r["window"] == "in" for r in truly) / len(truly) if truly else None
+            )
     return out
 
 
