@@ -1,9 +1,11 @@
 """The floor that planning and transfer leave: the cohort's path error through the true map.
 
-    python benchmarks/bench_true_map.py --seed 3 [--templates 5 --patients 2]
+    python benchmarks/bench_true_map.py --seed 3 [--templates 5 --patients 2] [--cache C]
 
 Each template and patient is prepared as ``ribpath benchmark`` prepares them (CT extraction,
-planning; the true masks, compounding). Instead of a registration, the template -> patient map
+planning; the true masks, compounding); with ``--cache`` they are read from, or prepared
+into, ``C/seed-S`` as ``bench_alignment.py`` keeps them (a benchmark's ``prepared/`` folder
+will do). Instead of a registration, the template -> patient map
 is the phantom's own: a thin-plate spline (SciPy ``RBFInterpolator``) through the dense
 correspondences of the two true surfaces (row ``i`` of both is one anatomical point). The
 planned path goes through the usual transfer and evaluation, so what is left is the error of
@@ -17,8 +19,10 @@ out of it (the registration's own error is about that).
 from __future__ import annotations
 
 import argparse
+from pathlib import Path as FsPath
 
 import numpy as np
+from bench_alignment import prepared
 from scipy.interpolate import RBFInterpolator
 from scipy.spatial import cKDTree
 
@@ -77,12 +81,17 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--templates", type=int, default=5)
     ap.add_argument("--patients", type=int, default=2)
+    ap.add_argument("--cache", type=FsPath, help="folder of prepared scenes (seed-S inside)")
     a = ap.parse_args()
     c = Cohort.of(a.seed, a.templates, a.patients, methods=(), segmentations=())
-    templates = {t: prepare_template(c, t) for t in c.templates}
-    patients = {p: prepare_patient(c, p, "usseg.ground-truth") for p in c.patients}
+    if a.cache is not None:
+        kept = prepared(a.cache / f"seed-{a.seed}", a.seed, a.templates, a.patients)
+        templates, patients = ({k: list(s) for k, s in d.items()} for d in kept)
+    else:
+        templates = {t: prepare_template(c, t)["nodes"] for t in c.templates}
+        patients = {p: prepare_patient(c, p, "usseg.ground-truth")["nodes"] for p in c.patients}
     for p, pp in patients.items():
-        scene = Scene(pp["nodes"])
+        scene = Scene(pp)
         judged, margins = own_window(
             scene.get("gt_waypoints").data,
             np.asarray(scene.get("gt_cartilage_surface").data.points),
@@ -98,7 +107,7 @@ def main() -> None:
     print("| template | patient | mean (mm) | max | in window |\n|---|---|---|---|---|")
     for t, tp in templates.items():
         for p, pp in patients.items():
-            scene = Scene([*tp["nodes"], *pp["nodes"]])
+            scene = Scene([*tp, *pp])
             warp = true_map(
                 np.asarray(scene.get("template_gt_cartilage_surface").data.points),
                 np.asarray(scene.get("gt_cartilage_surface").data.points),
