@@ -5,11 +5,11 @@
 Each template and patient is prepared as ``ribpath benchmark`` prepares them (CT extraction,
 planning; the true masks, compounding); with ``--cache`` they are read from, or prepared
 into, ``C/seed-S`` as ``bench_alignment.py`` keeps them (a benchmark's ``prepared/`` folder
-will do). Instead of a registration, the template -> patient map
-is the phantom's own: a thin-plate spline (SciPy ``RBFInterpolator``) through the dense
-correspondences of the two true surfaces (row ``i`` of both is one anatomical point). The
-planned path goes through the usual transfer and evaluation, so what is left is the error of
-planning on P_ct and of the 20 mm sphere transfer, not of any registration method.
+will do). Instead of a registration, the template -> patient map is the phantom's own: a
+thin-plate spline (SciPy ``RBFInterpolator``) through the dense correspondences of the two
+true surfaces (row ``i`` of both is one anatomical point). The planned path goes through the
+usual transfer and evaluation, so what is left is the error of planning on P_ct and of the
+20 mm sphere transfer, not of any registration method.
 
 It also checks each patient's true waypoints themselves with the evaluation's probe: how many
 are in the window, and how many of those a slide of 1 or 2 mm along or across the space takes

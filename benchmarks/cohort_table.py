@@ -17,8 +17,9 @@ import argparse
 import json
 from pathlib import Path
 
+from ribpath_cohort.benchmark import WINDOW_RATES
+
 MASKS = {"usseg.ground-truth": "true", "usseg.cusnet": "CUS-Net"}
-RATES = ("in_window_rate", "truth_in_window_rate", "in_window_where_truth_is_rate")
 
 
 def _share(rate: float | None) -> str:
@@ -44,7 +45,7 @@ def rows(cohort: dict) -> list[str]:
         waypoints = sum(len(p["per_waypoint_mm"]) for p in pairs)
         inside = waypoints - r["outside_window"] - r["unknown_window"]
         truly_in.append(f"{name} ({masks}): {alarms} of {inside} truly in")
-        window = " | ".join(_share(r.get(k)) for k in RATES)
+        window = " | ".join(_share(r.get(k)) for k in WINDOW_RATES)
         out.append(
             f"| {name} | {masks} | {r['mean_mm']:.2f} | {r['sd_mm']:.2f} | {r['max_mm']:.2f} "
             f"| {over} / {len(pairs)} | {window} "

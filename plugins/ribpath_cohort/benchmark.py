@@ -300,6 +300,8 @@ def run_dask(
             cluster.close()
 
 
+# the evaluation's per-pair window shares: transferred, the truth's own, and transferred where
+# the truth is in the window
 WINDOW_RATES = ("in_window_rate", "truth_in_window_rate", "in_window_where_truth_is_rate")
 
 

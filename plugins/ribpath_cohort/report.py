@@ -54,6 +54,7 @@ def box_plot(summary: dict[str, Any]) -> bytes:
 
 
 def _share(rate: float | None) -> str:
+    """A rate as a percentage; empty where the cohort has none."""
     return "" if rate is None else f"{rate:.1%}"
 
 
