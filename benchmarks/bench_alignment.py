@@ -221,11 +221,7 @@ def run_pair(
                 frame = probe_frame(w.direction, np.asarray(w.attrs["aperture"]))
                 pose["error_probe_mm"] = (frame @ (w.position - true[w.id].position)).tolist()
             rows.append({**r, **pose, "flags": w.attrs.get("flags", []), "attrs": _plain(w.attrs)})
-        out[method] = {
-            "mean_mm": table["path_error_mm"]["mean"],
-            "waypoints": rows,
-            **{k: table.get(k) for k in ("truth_in_window_rate", "in_window_where_truth_is_rate")},
-        }
+        out[method] = {"mean_mm": table["path_error_mm"]["mean"], "waypoints": rows}
     return out
 
 

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 
 from ribpath.scene import DisplacementFieldTransform, Scene
 from ribpath_cohort.benchmark import Cohort, prepare_patient, prepare_template, transfer_with
+from ribpath_path.evaluate import score_path
 from ribpath_path.params import EvaluationParams
 from ribpath_path.window import Probe, check, probe_frame
 
@@ -62,18 +63,18 @@ def margin(tree: cKDTree, w, probe: Probe, axis: int) -> float:
 
 
 def own_window(truth, surface: np.ndarray, probe: Probe) -> tuple[int, np.ndarray]:
-    """Over a patient's own true waypoints: how many are judged, and for each one in the window
-    its margins (mm) along and across the space."""
+    """Over a patient's own true waypoints, as the evaluation judges them (``truth_window``):
+    how many are judged, and for each one in the window its margins (mm) along and across the
+    space."""
+    rows = score_path(truth, truth, surface, probe)["waypoints"]
+    inside = {r["id"] for r in rows if r.get("truth_window") == "in"}
     tree = cKDTree(surface)
-    judged, margins = 0, []
-    for w in truth.waypoints:
-        if w.direction is None or "aperture" not in w.attrs:
-            continue
-        judged += 1
-        aperture = np.asarray(w.attrs["aperture"], float)
-        if check(tree, w.position, w.direction, aperture, probe).status == "in":
-            margins.append((margin(tree, w, probe, 0), margin(tree, w, probe, 1)))
-    return judged, np.asarray(margins).reshape(-1, 2)
+    margins = [
+        (margin(tree, w, probe, 0), margin(tree, w, probe, 1))
+        for w in truth.waypoints
+        if w.id in inside
+    ]
+    return sum("truth_window" in r for r in rows), np.asarray(margins).reshape(-1, 2)
 
 
 def main() -> None:

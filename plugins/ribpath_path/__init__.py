@@ -91,16 +91,10 @@ def ribpath_report_sections(scene: Any) -> list[Any]:
         err = table["path_error_mm"]
         text = f"Path error {err['mean']:.2f} ± {err['sd']:.2f} mm (max {err['max']:.2f})"
         if "in_window_rate" in table:
-            text += (
-                f"; in window {table['in_window_rate']:.0%}"
-                + (
-                    f" (the true waypoints themselves {table['truth_in_window_rate']:.0%})"
-                    if "truth_in_window_rate" in table
-                    else ""
-                )
-                + "; truly outside "
-                f"{table['outside_window']}, flagged {table['outside_flagged']}"
-            )
+            text += f"; in window {table['in_window_rate']:.0%}"
+            if "truth_in_window_rate" in table:
+                text += f" (the true waypoints themselves {table['truth_in_window_rate']:.0%})"
+            text += f"; truly outside {table['outside_window']}, flagged {table['outside_flagged']}"
             if table.get("unknown_window"):
                 text += (
                     f"; unknown (no bone in reach) {table['unknown_window']}, "
