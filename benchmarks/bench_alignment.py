@@ -177,6 +177,47 @@ def truth_checks(template: Scene, patient: Scene, alignment: dict) -> dict[str, 
     return out
 
 
+def centre_lines(surface: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each cartilage's centre line on a phantom true surface (the mean point of each ring of
+    one ``fraction``, from the sternal end outwards) and its arc length (mm) at each point."""
+    pts, label = np.asarray(surface.points), np.asarray(surface.point_data["label"])
+    fraction = np.asarray(surface.point_data["fraction"])
+    out = {}
+    for value, name in label_names(surface).items():
+        if not name[1:].isdigit():
+            continue
+        sel = label == value
+        line = np.array([pts[sel][fraction[sel] == f].mean(0) for f in np.unique(fraction[sel])])
+        out[name] = line, np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
+    return out
+
+
+def length_change(template: Scene, patient: Scene) -> dict[str, tuple[float, np.ndarray]]:
+    """For each true waypoint: how far (mm, + lateral) the change in length of the two
+    cartilages bounding its space moves it along them from where a registration that kept the
+    template's lengths would put it (each cartilage stretched evenly from its sternal end), and
+    the patient's lateral direction along those cartilages there."""
+    lines_t = centre_lines(template.get("template_gt_cartilage_surface").data)
+    lines_p = centre_lines(patient.get("gt_cartilage_surface").data)
+    true = patient.get("gt_waypoints").data.by_id()
+    out = {}
+    for w in template.get("template_gt_waypoints").data.waypoints:
+        names = [w.side + k for k in w.space.split("-")]
+        names = [n for n in names if n in lines_t and n in lines_p and w.id in true]
+        if not names:
+            continue
+        shift, lateral = [], np.zeros(3)
+        for n in names:
+            (line_t, arc_t), (line_p, arc_p) = lines_t[n], lines_p[n]
+            i = int(np.argmin(np.linalg.norm(line_t - w.position, axis=1)))
+            shift.append((arc_p[-1] / arc_t[-1] - 1) * arc_t[i])
+            j = int(np.argmin(np.linalg.norm(line_p - true[w.id].position, axis=1)))
+            step = line_p[min(j + 1, len(line_p) - 1)] - line_p[max(j - 1, 0)]
+            lateral += step / np.linalg.norm(step)
+        out[w.id] = float(np.mean(shift)), lateral / np.linalg.norm(lateral)
+    return out
+
+
 def run_pair(
     registry: Registry,
     template: Scene,
@@ -193,6 +234,7 @@ def run_pair(
     record = Runner(registry, PipelineConfig(name="pair", steps=align)).run(scene)[0]
     out: dict[str, Any] = {"alignment": jsonable(record.diagnostics)}
     out["truth"] = truth_checks(template, patient, out["alignment"])
+    change = length_change(template, patient)
     for method in methods:
         run = Scene(list(scene))
         swap = {} if method == ALIGNMENT_ONLY else {"registration": method}
@@ -220,6 +262,10 @@ def run_pair(
             if w.direction is not None and "aperture" in w.attrs:  # along, across, depth
                 frame = probe_frame(w.direction, np.asarray(w.attrs["aperture"]))
                 pose["error_probe_mm"] = (frame @ (w.position - true[w.id].position)).tolist()
+            if w.id in change:  # along the cartilages, + lateral; the length change's share
+                shift, lateral = change[w.id]
+                pose["length_change_mm"] = shift
+                pose["error_lateral_mm"] = float(lateral @ (w.position - true[w.id].position))
             rows.append({**r, **pose, "flags": w.attrs.get("flags", []), "attrs": _plain(w.attrs)})
         out[method] = {"mean_mm": table["path_error_mm"]["mean"], "waypoints": rows}
     return out
@@ -310,6 +356,25 @@ def main() -> None:
         )
         if len(probe):
             print(f"  {m}: " + ", ".join(f"{v:.2f}" for v in probe.mean(axis=0)))
+    print(
+        "\nalong the cartilages: error (+ lateral) = slope x the shift their change in length "
+        "makes + offset (slope -1: the template's lengths kept, 0: the patient's followed)"
+    )
+    for m in methods:
+        pairs = [
+            (w["length_change_mm"], w["error_lateral_mm"])
+            for r in results
+            for w in r[m]["waypoints"]
+            if "length_change_mm" in w
+        ]
+        if len(pairs) > 2:
+            shift, err = np.array(pairs).T
+            slope, offset = np.polyfit(shift, err, 1)
+            print(
+                f"  {m}: slope {slope:+.2f}, offset {offset:+.2f} mm, correlation "
+                f"{np.corrcoef(shift, err)[0, 1]:+.2f} (shift SD {shift.std():.2f} mm, "
+                f"{len(pairs)} waypoints)"
+            )
     print("\nunsafe by one flag alone (truly off / truly in the window):")
     for m in methods:
         alone: dict[str, list[int]] = {}
