@@ -1,19 +1,19 @@
 """Dense skeleton-graph registration (paper §IV-B/C): ``registration.dense-graph``.
 
-A template graph of about 245 nodes over the sternum and the cartilage branches is fitted to
-P_ct by a geodesic self-organizing map (G_ct), carried by the coarse alignment and fitted again
-to P_us (G_us); nodes correspond by construction. In both fits a point is matched only to
-nodes of its own branch: its label on P_ct; on P_us, the template branch its piece is paired
-with (``ribpath.branches``). The neighbourhood stays geodesic over the whole graph. The
-compounded "fake sternum" does not enter the P_us fit (it is a rectangle between the
-innermost cartilage ends, not the sternum's surface); the sternum's nodes follow the branches.
-Each node gets the rigid transform (Kabsch) that maps its neighbourhood of G_ct onto G_us: its
-``rings``-ring along the graph plus every node within ``local_mm`` (a chain alone leaves the
-roll about its branch undefined); any template point moves by the Gaussian-weighted blend of
-its nearest nodes' transforms. Nodes with fewer than ``min_support`` P_us points of their
-branch within ``support_mm`` of where the alignment put them are unsupported: reported with
-their branches, and left out of their neighbours' local fits (they follow the supported nodes
-around them).
+A template graph of about 245 nodes over the sternum (where the template shows it) and the
+cartilage branches is fitted to P_ct by a geodesic self-organizing map (G_ct), carried by the
+coarse alignment and fitted again to P_us (G_us); nodes correspond by construction. In both
+fits a point is matched only to nodes of its own branch: its label on P_ct; on P_us, the
+template branch its piece is paired with (``ribpath.branches``). The neighbourhood stays
+geodesic over the whole graph. The compounded "fake sternum" does not enter the P_us fit (it is
+a rectangle between the innermost cartilage ends, not the sternum's surface); the sternum's
+nodes follow the branches. Each node gets the rigid transform (Kabsch) that maps its
+neighbourhood of G_ct onto G_us: its ``rings``-ring along the graph plus every node within
+``local_mm`` (a chain alone leaves the roll about its branch undefined); any template point
+moves by the Gaussian-weighted blend of its nearest nodes' transforms. Nodes with fewer than
+``min_support`` P_us points of their branch within ``support_mm`` of where the alignment put
+them are unsupported: reported with their branches, and left out of their neighbours' local
+fits (they follow the supported nodes around them).
 
 This module declares the methods; their code loads from ``method.py`` when one runs.
 """

@@ -1,11 +1,13 @@
 """The template skeleton graph: evenly spaced nodes along each cartilage branch and three
-parallel chains over the sternum, built from the labelled template cloud (P_ct), with
-geodesic distances.
+parallel chains over the sternum (where the template shows it), built from the labelled
+template cloud (P_ct), with geodesic distances.
 
 Each branch's centre line comes from its points binned along their principal axis (a node is
 the mean of its bin); the sternum gets three chains at the same spacing; each branch's
-medial end joins its nearest sternum node. Geodesic (graph) distances in millimetres and in hops are
-precomputed once, so the SOM's neighbourhood weights are a table lookup.
+medial end joins its nearest sternum node. Without a sternum (a CT whose field of view ends
+below it) the branches are not joined, and geodesics between them are infinite. Geodesic
+(graph) distances in millimetres and in hops are precomputed once, so the SOM's neighbourhood
+weights are a table lookup.
 """
 
 from __future__ import annotations
@@ -79,24 +81,28 @@ def _sternum_nodes(points: np.ndarray, spacing: float, columns: int = 3):
     return np.array(nodes), pairs
 
 
-def _layout(sternum: np.ndarray, branches: dict[str, np.ndarray], spacing: float):
-    """Nodes (one array per part), branch names and edges at one node spacing."""
+def _layout(sternum: np.ndarray | None, branches: dict[str, np.ndarray], spacing: float):
+    """Nodes (one array per part), branch names and edges at one node spacing; without a
+    sternum (a CT whose field of view ends below it) the branches stay apart."""
     nodes, branch, pairs = [], [], []
-    st_nodes, st_pairs = _sternum_nodes(sternum, spacing)
-    nodes.append(st_nodes)
-    branch += [STERNUM] * len(st_nodes)
-    pairs += st_pairs
+    st_nodes = np.empty((0, 3))
+    if sternum is not None:
+        st_nodes, st_pairs = _sternum_nodes(sternum, spacing)
+        nodes.append(st_nodes)
+        branch += [STERNUM] * len(st_nodes)
+        pairs += st_pairs
     offset = len(st_nodes)
     for name in sorted(branches):
         chain = _branch_nodes(branches[name], spacing)
         nodes.append(chain)
         branch += [name] * len(chain)
         pairs += [(offset + k, offset + k + 1) for k in range(len(chain) - 1)]
-        ends = [offset, offset + len(chain) - 1]
-        d_end = [np.linalg.norm(st_nodes - chain[k - offset], axis=1).min() for k in ends]
-        medial = ends[int(np.argmin(d_end))]
-        nearest = int(np.argmin(np.linalg.norm(st_nodes - chain[medial - offset], axis=1)))
-        pairs.append((medial, nearest))
+        if len(st_nodes):
+            ends = [offset, offset + len(chain) - 1]
+            d_end = [np.linalg.norm(st_nodes - chain[k - offset], axis=1).min() for k in ends]
+            medial = ends[int(np.argmin(d_end))]
+            nearest = int(np.argmin(np.linalg.norm(st_nodes - chain[medial - offset], axis=1)))
+            pairs.append((medial, nearest))
         offset += len(chain)
     return nodes, branch, pairs
 
@@ -104,22 +110,25 @@ def _layout(sternum: np.ndarray, branches: dict[str, np.ndarray], spacing: float
 def template_graph(
     points: np.ndarray, labels: np.ndarray, names: dict[int, str], target_nodes: int
 ) -> Graph:
-    """The graph of a labelled cartilage cloud (sternum plus branches), about ``target_nodes``
-    nodes evenly spaced."""
+    """The graph of a labelled cartilage cloud (branches, and the sternum where the cloud has
+    one), about ``target_nodes`` nodes evenly spaced."""
     by_name = {names[v]: points[labels == v] for v in np.unique(labels) if v in names}
     branches = {n: p for n, p in by_name.items() if n != STERNUM and len(p) >= 10}
-    if STERNUM not in by_name or len(by_name[STERNUM]) < 10 or len(branches) < 2:
+    sternum = by_name.get(STERNUM)
+    sternum = sternum if sternum is not None and len(sternum) >= 10 else None
+    if len(branches) < 2:
         raise DataError(
-            "moving: the dense graph needs a labelled template cloud with a 'sternum' and at "
-            f"least two cartilage branches (labels found: {sorted(by_name)})"
+            "moving: the dense graph needs a labelled template cloud with at least two "
+            f"cartilage branches of 10 points or more (labels found: {sorted(by_name)})"
         )
     # node spacing: start from the branch lengths and the sternum's (three chains), then
     # rescale until the graph has about target_nodes nodes
     extent = sum(np.ptp((p - p.mean(0)) @ pca_frame(p)[1][0]) for p in branches.values())
-    extent += 3 * 4 * np.sqrt(pca_frame(by_name[STERNUM])[2][0])  # about +-2 SD long
+    if sternum is not None:
+        extent += 3 * 4 * np.sqrt(pca_frame(sternum)[2][0])  # about +-2 SD long
     spacing = float(extent / target_nodes)
     for _ in range(6):
-        nodes, branch, pairs = _layout(by_name[STERNUM], branches, spacing)
+        nodes, branch, pairs = _layout(sternum, branches, spacing)
         n = sum(len(x) for x in nodes)
         if abs(n - target_nodes) <= 0.04 * target_nodes:
             break

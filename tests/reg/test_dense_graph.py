@@ -103,3 +103,25 @@ def test_an_unlabelled_template_is_refused(pair) -> None:
         run_dense_graph({**pair, "moving": bare}, DenseGraphParams())
     with pytest.raises(ValueError, match="decay"):
         DenseGraphParams(lr_start=0.1, lr_end=0.5)
+
+
+def _template_without(pair, names: set[str]) -> dict:
+    m = pair["moving"]
+    lut = label_names(m)
+    keep = ~np.isin(np.asarray(m.point_data["label"]), [v for v, n in lut.items() if n in names])
+    pts = np.asarray(m.points)[keep]
+    return {**pair, "moving": labelled_points(pts, np.asarray(m.point_data["label"])[keep], lut)}
+
+
+def test_a_template_without_a_sternum_in_view_still_registers(pair) -> None:
+    """A CT whose field of view ends below the sternum gives branches only: they are fitted
+    apart, still better than the alignment (if less so than with the sternum joining them);
+    one branch alone is refused by name."""
+    bare = _template_without(pair, {"sternum"})
+    out = run_dense_graph(bare, DenseGraphParams())
+    assert "sternum" not in out["diagnostics"]["node_branch"]
+    before, after = _error(pair["initial"], pair), _error(out["transform"], pair)
+    assert after < 0.9 * before and after < 3.5, (before, after)
+    one = _template_without(pair, {"sternum", "L3", "L4", "L5", "R2", "R3", "R4", "R5"})
+    with pytest.raises(DataError, match=r"at least two cartilage branches.*\['L2'\]"):
+        run_dense_graph(one, DenseGraphParams())
