@@ -372,7 +372,8 @@ def main() -> None:
             slope, offset = np.polyfit(shift, err, 1)
             print(
                 f"  {m}: slope {slope:+.2f}, offset {offset:+.2f} mm, correlation "
-                f"{np.corrcoef(shift, err)[0, 1]:+.2f} (shift SD {shift.std():.2f} mm, "
+                f"{np.corrcoef(shift, err)[0, 1]:+.2f} (shift mean {shift.mean():+.2f}, SD "
+                f"{shift.std():.2f} mm, "
                 f"{len(pairs)} waypoints)"
             )
     print("\nunsafe by one flag alone (truly off / truly in the window):")
