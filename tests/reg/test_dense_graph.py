@@ -80,12 +80,13 @@ def test_every_fitted_node_stays_on_its_own_cartilage(pair) -> None:
         assert abs(np.median(n) - np.median(t)) < 0.1 * np.ptp(t), name
 
 
-def _without(pair, names: set[str]) -> dict:
-    f = pair["fixed"]
+def _without(pair, names: set[str], cloud: str = "fixed") -> dict:
+    """The pair with the points of ``names`` taken out of one cloud (``fixed`` or ``moving``)."""
+    f = pair[cloud]
     lut = label_names(f)
     keep = ~np.isin(np.asarray(f.point_data["label"]), [v for v, n in lut.items() if n in names])
     pts = np.asarray(f.points)[keep]
-    return {**pair, "fixed": labelled_points(pts, np.asarray(f.point_data["label"])[keep], lut)}
+    return {**pair, cloud: labelled_points(pts, np.asarray(f.point_data["label"])[keep], lut)}
 
 
 def test_missing_branch_and_one_sided_cloud_are_reported(pair) -> None:
@@ -105,23 +106,15 @@ def test_an_unlabelled_template_is_refused(pair) -> None:
         DenseGraphParams(lr_start=0.1, lr_end=0.5)
 
 
-def _template_without(pair, names: set[str]) -> dict:
-    m = pair["moving"]
-    lut = label_names(m)
-    keep = ~np.isin(np.asarray(m.point_data["label"]), [v for v, n in lut.items() if n in names])
-    pts = np.asarray(m.points)[keep]
-    return {**pair, "moving": labelled_points(pts, np.asarray(m.point_data["label"])[keep], lut)}
-
-
 def test_a_template_without_a_sternum_in_view_still_registers(pair) -> None:
     """A CT whose field of view ends below the sternum gives branches only: they are fitted
     apart, still better than the alignment (if less so than with the sternum joining them);
     one branch alone is refused by name."""
-    bare = _template_without(pair, {"sternum"})
+    bare = _without(pair, {"sternum"}, "moving")
     out = run_dense_graph(bare, DenseGraphParams())
     assert "sternum" not in out["diagnostics"]["node_branch"]
     before, after = _error(pair["initial"], pair), _error(out["transform"], pair)
     assert after < 0.9 * before and after < 3.5, (before, after)
-    one = _template_without(pair, {"sternum", "L3", "L4", "L5", "R2", "R3", "R4", "R5"})
+    one = _without(pair, {"sternum", "L3", "L4", "L5", "R2", "R3", "R4", "R5"}, "moving")
     with pytest.raises(DataError, match=r"at least two cartilage branches.*\['L2'\]"):
         run_dense_graph(one, DenseGraphParams())
