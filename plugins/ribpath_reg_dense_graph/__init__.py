@@ -42,7 +42,7 @@ class DenseGraphParams(PairingParams):
     batch: int = Field(256, ge=1, le=100_000, description="points per best-match search")
     gate_mm: float = Field(12.0, gt=0, le=200, description="ignore points farther from a node")
     batch_steps: int = Field(
-        10, ge=0, le=50, description="batch-map steps over all points that end each SOM fit"
+        3, ge=0, le=50, description="batch-map steps over all points that end each SOM fit"
     )
     us_sigma_start_mm: float = Field(
         5.0,

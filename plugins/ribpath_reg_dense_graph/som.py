@@ -38,7 +38,7 @@ class Schedule:
     sample: int = 2048  # points drawn per epoch
     batch: int = 256  # points per BMU search
     gate_mm: float = 12.0  # points farther from their BMU are ignored (outliers)
-    batch_steps: int = 10  # batch-map steps over all points after the online epochs
+    batch_steps: int = 3  # batch-map steps over all points after the online epochs
 
     def at(self, epoch: int) -> tuple[float, float]:
         """Learning rate and radius (mm) of ``epoch`` (0-based)."""
