@@ -203,8 +203,8 @@ def length_change(template: Scene, patient: Scene) -> dict[str, tuple[float, np.
     out = {}
     for w in template.get("template_gt_waypoints").data.waypoints:
         names = [w.side + k for k in w.space.split("-")]
-        names = [n for n in names if n in lines_t and n in lines_p and w.id in true]
-        if not names:
+        names = [n for n in names if n in lines_t and n in lines_p]
+        if not names or w.id not in true:
             continue
         shift, lateral = [], np.zeros(3)
         for n in names:
