@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from collections import Counter
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -347,11 +348,10 @@ def main() -> None:
     print("\nout of the window where the truth is in it, by waypoint (the five most missed):")
     for m in methods:
         truly = [w for r in results for w in r[m]["waypoints"] if w.get("truth_window") == "in"]
-        ids = sorted({w["id"] for w in truly})
-        missed = {i: sum(w["id"] == i and w["window"] != "in" for w in truly) for i in ids}
-        top = sorted((i for i in ids if missed[i]), key=lambda i: -missed[i])[:5]
-        shown = [f"{i} {missed[i]} of {sum(w['id'] == i for w in truly)}" for i in top]
-        print(f"  {m}: {sum(missed.values())} missed; " + (", ".join(shown) or "none"))
+        total = Counter(w["id"] for w in truly)
+        missed = Counter(w["id"] for w in truly if w["window"] != "in")
+        shown = [f"{i} {n} of {total[i]}" for i, n in missed.most_common(5)]
+        print(f"  {m}: {missed.total()} missed; " + (", ".join(shown) or "none"))
     print("\nmean |error| in the probe's frame (mm): along the space, across it, in depth")
     for m in methods:
         probe = np.abs(

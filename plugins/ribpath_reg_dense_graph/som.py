@@ -30,15 +30,18 @@ BATCH_CHUNK = 8192  # points per block of a batch-map step (bounds the theta blo
 
 @dataclass(frozen=True)
 class Schedule:
-    epochs: int = 40
-    lr_start: float = 0.5
-    lr_end: float = 0.02
-    sigma_start_mm: float = 20.0
-    sigma_end_mm: float = 5.0
-    sample: int = 2048  # points drawn per epoch
-    batch: int = 256  # points per BMU search
-    gate_mm: float = 12.0  # points farther from their BMU are ignored (outliers)
-    batch_steps: int = 3  # batch-map steps over all points after the online epochs
+    """One SOM fit's schedule; its values come from ``DenseGraphParams.schedule()``, whose
+    fields hold the defaults."""
+
+    epochs: int
+    lr_start: float
+    lr_end: float
+    sigma_start_mm: float
+    sigma_end_mm: float
+    sample: int  # points drawn per epoch
+    batch: int  # points per BMU search
+    gate_mm: float  # points farther from their BMU are ignored (outliers)
+    batch_steps: int  # batch-map steps over all points after the online epochs
 
     def at(self, epoch: int) -> tuple[float, float]:
         """Learning rate and radius (mm) of ``epoch`` (0-based)."""
