@@ -92,6 +92,21 @@ def _ball(radius_vox: int) -> np.ndarray:
     return (r[:, None, None] ** 2 + r[None, :, None] ** 2 + r[None, None, :] ** 2) <= radius_vox**2
 
 
+def _dilate(mask: np.ndarray, radius_vox: int) -> np.ndarray:
+    """``mask`` dilated by ``_ball(radius_vox)``, voxel for voxel what
+    ``ndimage.binary_dilation(mask, _ball(radius_vox))`` gives: the voxels whose squared
+    distance to the mask (ITK's Maurer transform, exact integers) is at most the radius's. Its
+    cost does not grow with the ball, where binary_dilation's grows with the ball's voxels (a
+    whole volume's zones took seconds each)."""
+    if not mask.any():
+        return np.zeros(mask.shape, bool)
+    image = sitk.GetImageFromArray(mask.astype(np.uint8))
+    squared = sitk.SignedMaurerDistanceMap(
+        image, insideIsPositive=False, squaredDistance=True, useImageSpacing=False
+    )
+    return sitk.GetArrayViewFromImage(squared) <= radius_vox**2
+
+
 def _largest_components(mask: np.ndarray, min_voxels: int) -> tuple[np.ndarray, list[int]]:
     lab, n = ndimage.label(mask)
     sizes = np.bincount(lab.ravel())
@@ -173,9 +188,7 @@ def extract(
     rim = max(1.5, 0.8 * max(ct.GetSpacing()))  # partial-volume rim around bone (mm)
     organs = thick_zone(window, p.max_radius_mm, h)  # liver, heart, spleen: never cartilage
     allowed = (
-        (depth <= p.max_depth_mm)
-        & anterior_half(body)
-        & ~ndimage.binary_dilation(organs, _ball(max(1, round(rim / h))))
+        (depth <= p.max_depth_mm) & anterior_half(body) & ~_dilate(organs, max(1, round(rim / h)))
     )
     if st:
         crop = _anterior_box(sternum, smooth.shape, h)
@@ -231,7 +244,7 @@ def extract(
 def _candidates(smooth, bone, small_bone, allowed, p, h, rim):
     """Connected components that may be cartilage: window voxels clear of bone's partial-volume
     rim, and calcified foci, where the anatomy allows them; and the window itself."""
-    near_bone = ndimage.binary_dilation(bone, _ball(max(1, round(rim / h))))
+    near_bone = _dilate(bone, max(1, round(rim / h)))
     window = (smooth >= p.cartilage_low_hu) & (smooth <= p.cartilage_high_hu)
     cand = ((window & ~near_bone) | small_bone) & allowed
     comp, _ = ndimage.label(ndimage.binary_opening(cand, _ball(1)))
@@ -267,8 +280,7 @@ def _cartilages_by_rib(smooth, cage, small_bone, allowed, body, depth, p, h, rim
             number[i] = p.lowest_rib - rank
         counted[side] = rank + 1
     comp, window = _candidates(smooth, cage, small_bone, allowed, p, h, rim)
-    reach = _ball(max(1, round((CONTACT_MM + rim) / h)))
-    zone = ndimage.binary_dilation(rib_lab > 0, reach)
+    zone = _dilate(rib_lab > 0, max(1, round((CONTACT_MM + rim) / h)))
     comp = _split_at_ribs(comp, zone, h)
     sizes = np.bincount(comp.ravel())
     labels = np.zeros(smooth.shape, np.uint8)
@@ -329,9 +341,8 @@ def _anterior_box(sternum: np.ndarray, shape: tuple[int, ...], h: float) -> tupl
 def _cartilages(smooth, sternum, cage, small_bone, allowed, p, h, rim):
     """Cartilage components that bridge a rib and the sternum, numbered from the sternal angle."""
     comp, window = _candidates(smooth, cage | sternum, small_bone, allowed, p, h, rim)
-    reach = _ball(max(1, round((CONTACT_MM + rim) / h)))
-    st_zone = ndimage.binary_dilation(sternum, reach)
-    cage_zone = ndimage.binary_dilation(cage, reach)
+    reach = max(1, round((CONTACT_MM + rim) / h))
+    st_zone, cage_zone = _dilate(sternum, reach), _dilate(cage, reach)
     comp = _split_at_ribs(comp, cage_zone, h, st_zone)
     touch_st = np.unique(comp[st_zone & (comp > 0)])
     touch_cage = set(np.unique(comp[cage_zone & (comp > 0)]).tolist())

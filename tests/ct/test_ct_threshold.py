@@ -176,3 +176,22 @@ def test_a_field_of_view_below_the_sternum_counts_the_ribs_in_view(registry, tem
     assert diag["ribs_in_view"] == f"L:{ribs['L']},R:{ribs['R']}"
     found = diag["found"].split(",")
     assert {"L10", "R10"} <= set(found)
+
+
+@pytest.mark.parametrize("radius", [1, 2, 5, 9])
+def test_the_distance_map_dilation_is_the_ball_dilation(radius):
+    """The zones around bone come from a distance map, not a structuring element: the same
+    voxels as scipy's binary_dilation with the ball, on anisotropic blobs that touch the
+    volume's faces, and nothing from an empty mask."""
+    from scipy import ndimage
+
+    from ribpath_ct.extract import _ball, _dilate
+
+    rng = np.random.default_rng(radius)
+    mask = ndimage.gaussian_filter(rng.random((40, 23, 31)), (2.0, 0.7, 1.2)) > 0.53
+    mask[0, :3, :] = True  # on the border: nothing outside the volume counts
+    assert mask.any() and not mask.all()
+    np.testing.assert_array_equal(
+        _dilate(mask, radius), ndimage.binary_dilation(mask, _ball(radius))
+    )
+    assert not _dilate(np.zeros((5, 6, 7), bool), radius).any()
