@@ -2,12 +2,12 @@
 
 The cohort comes from the installed ``source`` methods (the phantom): template ``k`` has seed
 ``100 * S + k`` and patient ``k`` seed ``100 * S + 50 + k`` for ``--seed S``. Each template is
-prepared once (CT extraction, path planning), each patient once per segmentation method
-(segmentation, compounding) and each pair aligned once; then every method's registration,
-transfer and evaluation runs on each pair with the default pipeline's methods. Pairs run in
-this process (``local``) or on dask.distributed (a ``LocalCluster``, or ``--scheduler
-ADDRESS``); every random choice is seeded, so both give the same numbers (only the measured
-``seconds*`` keys differ).
+prepared once (CT extraction, path planning); each patient's sweep is simulated once, then
+segmented and compounded once per segmentation method; each pair is aligned once. Then every
+method's registration, transfer and evaluation runs on each pair with the default pipeline's
+methods. Pairs run in this process (``local``) or on dask.distributed (a ``LocalCluster``,
+or ``--scheduler ADDRESS``); every random choice is seeded, so both give the same numbers
+(only the measured ``seconds*`` keys differ).
 """
 
 from __future__ import annotations
@@ -119,9 +119,19 @@ def prepare_template(c: Cohort, seed: int) -> dict[str, Any]:
     return {"name": f"template-{seed}", "nodes": nodes, "steps": steps}
 
 
-def prepare_patient(c: Cohort, seed: int, segmentation: str) -> dict[str, Any]:
-    """Patient ``seed`` segmented by ``segmentation`` and compounded; the nodes a pair needs."""
-    scene = _source(c, PATIENT_SOURCE, {**c.patient_values, "seed": seed})
+def simulate_patient(c: Cohort, seed: int) -> Scene:
+    """Patient ``seed`` from the source: its tracked sweep and its truth."""
+    return _source(c, PATIENT_SOURCE, {**c.patient_values, "seed": seed})
+
+
+def prepare_patient(
+    c: Cohort, seed: int, segmentation: str, simulated: Scene | None = None
+) -> dict[str, Any]:
+    """Patient ``seed`` segmented by ``segmentation`` and compounded; the nodes a pair needs.
+    ``simulated`` (``simulate_patient``'s scene) lets every segmentation share one sweep: it
+    is not changed, the steps' nodes go into a scene of their own."""
+    source = simulated if simulated is not None else simulate_patient(c, seed)
+    scene = Scene(list(source), source.meta)
     steps = _run(c, scene, PATIENT_STAGES, {"us_segmentation": segmentation})
     nodes = [scene.get(n) for n in PATIENT_KEEP if n in scene]
     return {"name": f"patient-{seed}-{segmentation}", "nodes": nodes, "steps": steps}
@@ -209,15 +219,20 @@ Submit = Callable[..., Any]
 def tasks(c: Cohort) -> int:
     """How many tasks a cohort runs (for progress)."""
     pairs = len(c.templates) * len(c.patients) * len(c.segmentations)
-    return len(c.templates) + len(c.patients) * len(c.segmentations) + pairs * (1 + len(c.methods))
+    patients = len(c.patients) * (1 + len(c.segmentations))  # one sweep, then each segmentation
+    return len(c.templates) + patients + pairs * (1 + len(c.methods))
 
 
 def _execute(c: Cohort, submit: Submit, gather: Callable[[list], list]) -> dict[str, Any]:
-    """Prepare every template and patient, then every pair; ``submit`` returns futures (or
-    values) that later ``submit`` calls may take as arguments."""
+    """Prepare every template and patient (each patient's sweep simulated once for all the
+    segmentations), then every pair; ``submit`` returns futures (or values) that later
+    ``submit`` calls may take as arguments."""
     templates = {t: submit(prepare_template, c, t) for t in c.templates}
+    sweeps = {p: submit(simulate_patient, c, p) for p in c.patients}  # once per patient
     patients = {
-        (p, s): submit(prepare_patient, c, p, s) for p in c.patients for s in c.segmentations
+        (p, s): submit(prepare_patient, c, p, s, sweeps[p])
+        for p in c.patients
+        for s in c.segmentations
     }
     futures = []
     for s in c.segmentations:

@@ -536,11 +536,11 @@ def test_benchmark_gives_the_same_json_locally_and_on_a_dask_local_cluster(tmp_p
         "--seed",
         "0",
         "--frames",
-        "300",
+        "120",
         "--template-set",
         "spacing_mm=2",
         "--segmentation",
-        "usseg.ground-truth",
+        "usseg.ground-truth,usseg.cusnet",
         "--methods",
         "registration.icp,registration.dense-graph",
     ]
@@ -550,9 +550,47 @@ def test_benchmark_gives_the_same_json_locally_and_on_a_dask_local_cluster(tmp_p
         assert main([*args, "--executor", executor, "--workers", "2"]) == 0
         assert (out / "report.html").stat().st_size > 10_000
         rows = (out / "pairs.csv").read_text().splitlines()
-        assert len(rows) == 3 and rows[0].startswith("method,")
+        assert len(rows) == 5 and rows[0].startswith("method,")
     local, dask = (json.loads((tmp_path / f"{e}.json").read_text()) for e in ("local", "dask"))
+    # both segmentations share the one simulated sweep, on one worker or two
     assert _strip_seconds(local) == _strip_seconds(dask)
     methods = local["methods"]
-    assert set(methods) == {"registration.icp", "registration.dense-graph"}
-    assert len(methods["registration.icp"]["pairs"][0]["per_waypoint_mm"]) == 18
+    assert set(methods) == {
+        f"{m} ({s})"
+        for m in ("registration.icp", "registration.dense-graph")
+        for s in ("usseg.ground-truth", "usseg.cusnet")
+    }
+    for m in methods.values():
+        assert len(m["pairs"][0]["per_waypoint_mm"]) == 18
+
+
+def test_a_cohort_simulates_each_patients_sweep_once_for_every_segmentation():
+    """The task graph: one simulation per patient, which every segmentation of that patient
+    takes as its input, and as many tasks as the progress bar counts."""
+    from ribpath_cohort.benchmark import Cohort, _execute, simulate_patient, tasks
+
+    c = Cohort.of(
+        3,
+        2,
+        2,
+        methods=("registration.icp", "registration.dense-graph"),
+        segmentations=("usseg.ground-truth", "usseg.cusnet"),
+    )
+    submitted = []
+
+    def submit(f, *args):
+        submitted.append((f.__name__, args))
+        return f"{f.__name__}{args[1:]}"
+
+    _execute(c, submit, list)
+    names = [name for name, _ in submitted]
+    assert names.count(simulate_patient.__name__) == len(c.patients)
+    sweeps = {
+        args[1]: f"simulate_patient({args[1]},)"
+        for name, args in submitted
+        if name == "simulate_patient"
+    }
+    prepared = [args for name, args in submitted if name == "prepare_patient"]
+    assert len(prepared) == len(c.patients) * len(c.segmentations)
+    assert all(args[3] == sweeps[args[1]] for args in prepared)
+    assert len(submitted) == tasks(c)
