@@ -228,12 +228,11 @@ def _execute(c: Cohort, submit: Submit, gather: Callable[[list], list]) -> dict[
     segmentations), then every pair; ``submit`` returns futures (or values) that later
     ``submit`` calls may take as arguments."""
     templates = {t: submit(prepare_template, c, t) for t in c.templates}
-    sweeps = {p: submit(simulate_patient, c, p) for p in c.patients}  # once per patient
-    patients = {
-        (p, s): submit(prepare_patient, c, p, s, sweeps[p])
-        for p in c.patients
-        for s in c.segmentations
-    }
+    patients = {}
+    for p in c.patients:  # one sweep held at a time: released once its segmentations have it
+        sweep = submit(simulate_patient, c, p)
+        for s in c.segmentations:
+            patients[(p, s)] = submit(prepare_patient, c, p, s, sweep)
     futures = []
     for s in c.segmentations:
         for t in c.templates:

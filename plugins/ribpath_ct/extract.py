@@ -97,7 +97,8 @@ def _dilate(mask: np.ndarray, radius_vox: int) -> np.ndarray:
     ``ndimage.binary_dilation(mask, _ball(radius_vox))`` gives: the voxels whose squared
     distance to the mask (ITK's Maurer transform, exact integers) is at most the radius's. Its
     cost does not grow with the ball, where binary_dilation's grows with the ball's voxels (a
-    whole volume's zones took seconds each)."""
+    whole volume's zones took seconds each). Not ``anatomy.distance_mm`` of the complement:
+    that one measures to the boundary voxels and adds a voxel, off the ball on diagonals."""
     if not mask.any():
         return np.zeros(mask.shape, bool)
     image = sitk.GetImageFromArray(mask.astype(np.uint8))

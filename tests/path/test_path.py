@@ -580,17 +580,12 @@ def test_a_cohort_simulates_each_patients_sweep_once_for_every_segmentation():
 
     def submit(f, *args):
         submitted.append((f.__name__, args))
-        return f"{f.__name__}{args[1:]}"
+        return (f.__name__, args[1:])  # a stand-in for the task's future
 
     _execute(c, submit, list)
-    names = [name for name, _ in submitted]
-    assert names.count(simulate_patient.__name__) == len(c.patients)
-    sweeps = {
-        args[1]: f"simulate_patient({args[1]},)"
-        for name, args in submitted
-        if name == "simulate_patient"
-    }
+    sweeps = [args[1] for name, args in submitted if name == simulate_patient.__name__]
+    assert sorted(sweeps) == sorted(c.patients)
     prepared = [args for name, args in submitted if name == "prepare_patient"]
     assert len(prepared) == len(c.patients) * len(c.segmentations)
-    assert all(args[3] == sweeps[args[1]] for args in prepared)
+    assert all(args[3] == ("simulate_patient", (args[1],)) for args in prepared)
     assert len(submitted) == tasks(c)
