@@ -4,7 +4,9 @@
 
 For each simulated patient (or scene given), segments the sweep with ``usseg.ground-truth`` and
 ``usseg.cusnet`` (shipped weights unless ``--weights``), compounds with ``compounding.pnn``'s
-defaults and prints Chamfer, coverage and what DBSCAN removed, as a markdown table.
+defaults, and again with ``transition_ends`` (the cartilage ends transition frames show), and
+prints Chamfer, coverage, how far out along its cartilages P_us reaches (the least share of a
+cartilage's length) and what DBSCAN removed, as a markdown table.
 """
 
 from __future__ import annotations
@@ -34,10 +36,10 @@ def main() -> None:
         for s in a.seeds
     ]
     print(
-        "| patient | masks | Chamfer (mm) | P_us->truth | truth->P_us | coverage | beyond 2-5 "
-        "| outlier clusters (points) | seconds |"
+        "| patient | masks | transition ends | Chamfer (mm) | P_us->truth | truth->P_us | "
+        "coverage | lateral reach | beyond 2-5 | outlier clusters (points) | seconds |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, scene in scenes:
         inputs = {
             "sweep": scene.get("sweep").data,
@@ -49,24 +51,26 @@ def main() -> None:
                 out = run_ground_truth(inputs, GroundTruthParams())
             else:
                 out = run_cusnet(inputs, CusNetParams(weights=a.weights))
-            t = time.perf_counter()
-            res = run_compound(
-                {
-                    "sweep": inputs["sweep"],
-                    "masks": out["masks"],
-                    "classes": out["classes"],
-                    "gt_surface": scene.get("gt_cartilage_surface").data,
-                },
-                CompoundParams(),
-            )
-            dt = time.perf_counter() - t
-            m, d = res["metrics"], res["diagnostics"]
-            print(
-                f"| {name} | {label} | {m['chamfer_mm']:.3f} | {m['pus_to_truth_mm']:.3f} | "
-                f"{m['truth_to_pus_mm']:.3f} | {100 * m['coverage']:.1f} % | "
-                f"{100 * m['pus_beyond_truth_share']:.1f} % | {d['outlier_clusters']} "
-                f"({d['outlier_points']}) | {dt:.1f} |"
-            )
+            for ends in (False, True):
+                t = time.perf_counter()
+                res = run_compound(
+                    {
+                        "sweep": inputs["sweep"],
+                        "masks": out["masks"],
+                        "classes": out["classes"],
+                        "gt_surface": scene.get("gt_cartilage_surface").data,
+                    },
+                    CompoundParams(transition_ends=ends),
+                )
+                dt = time.perf_counter() - t
+                m, d = res["metrics"], res["diagnostics"]
+                print(
+                    f"| {name} | {label} | {'yes' if ends else 'no'} | {m['chamfer_mm']:.3f} | "
+                    f"{m['pus_to_truth_mm']:.3f} | {m['truth_to_pus_mm']:.3f} | "
+                    f"{100 * m['coverage']:.1f} % | {100 * m['lateral_reach']:.1f} % | "
+                    f"{100 * m['pus_beyond_truth_share']:.1f} % | {d['outlier_clusters']} "
+                    f"({d['outlier_points']}) | {dt:.1f} |"
+                )
 
 
 if __name__ == "__main__":

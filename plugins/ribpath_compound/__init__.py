@@ -41,6 +41,12 @@ class CompoundParams(Params):
         description="direction towards the patient's left in the reference frame (set-up)",
     )
     coverage_mm: float = Field(2.0, gt=0, le=10, description="truth within this of P_us counts")
+    transition_ends: bool = Field(
+        False,
+        description="add the cartilage ends that frames classed transition show (cartilage "
+        "with a rib in view) to P_us: for masks that are right on those frames (annotated); "
+        "the shipped CUS-Net's are not",
+    )
 
 
 @hookimpl

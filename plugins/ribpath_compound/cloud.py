@@ -1,11 +1,18 @@
 """The US cartilage point cloud P_us from a compounded volume (paper §IV-A-2).
 
-The cartilage channel's iso-surface at one half (sub-voxel), where the cartilage frames saw
-both sides of it, is Poisson-disk sampled; DBSCAN drops outlier clusters; the cloud is split
-into the patient's left and right groups, and the "fake sternum" (a rectangle joining the
-innermost cartilage ends of both groups) is added with label ``sternum``. Points whose
-cartilage level the sweep tells (``levels.py``) are named by side and level (``L3``), as a
-template's branches are; the rest by side alone.
+The cartilage channel's iso-surface at one half (sub-voxel), where the compounded frames saw
+both sides of it, is Poisson-disk sampled. Its core, where frames classed cartilage saw it
+(all of it unless transition frames are compounded too), is cleaned and labelled: DBSCAN drops
+outlier clusters; the cloud is split into the patient's left and right groups, and the "fake
+sternum" (a rectangle joining the innermost cartilage ends of both groups) is added with label
+``sternum``. Points whose cartilage level the sweep tells (``levels.py``) are named by side and
+level (``L3``), as a template's branches are; the rest by side alone.
+
+The rest of the surface comes from transition frames (cartilage with a rib or the sternum in
+view), when they are compounded: where a cartilage meets its rib, the lateral end that frames
+classed cartilage never show, since the rib is in view there. Each connected piece of it joins
+the one labelled piece of the core it touches; a piece that touches none, or cartilages of
+both sides (cartilages 6 and 7 meeting below the sternum), is left out.
 """
 
 from __future__ import annotations
@@ -17,9 +24,11 @@ import numpy as np
 import open3d as o3d
 import pyvista as pv
 from scipy import ndimage
+from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
 
 from ribpath import DataError
+from ribpath.branches import pieces
 from ribpath.geometry import pca_frame
 from ribpath.scene import labelled_points
 
@@ -36,6 +45,7 @@ PIECE_MM = 3.0  # points this close belong to one connected piece of cartilage
 @dataclass
 class CloudReport:
     surface_points: int
+    extension_points: int  # from transition frames, joined to the piece they extend
     clusters: int
     outlier_clusters: int
     outlier_points: int
@@ -86,6 +96,46 @@ def surface_points(vol: Volume, spacing_mm: float, seed: int, up: np.ndarray) ->
     outward = -g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
     facing = outward @ up >= FACING_COS
     return xyz[facing & ~at(edge, xyz)]
+
+
+def in_core(vol: Volume, points: np.ndarray) -> np.ndarray:
+    """Which surface points lie where a core frame saw cartilage: any of the eight voxels
+    around the point (the surface runs between cartilage and non-cartilage voxels)."""
+    rel = (points - vol.origin) / vol.spacing  # x y z voxel coordinates
+    out = np.zeros(len(points), bool)
+    top = np.array(vol.shape[::-1]) - 1
+    for corner in range(8):
+        step = np.array([(corner >> k) & 1 for k in range(3)])
+        idx = np.clip(np.floor(rel).astype(int) + step, 0, top)
+        out |= vol.core[idx[:, 2], idx[:, 1], idx[:, 0]]
+    return out
+
+
+def extend(points: np.ndarray, core: np.ndarray, labels: np.ndarray, eps: float) -> np.ndarray:
+    """The label each point of ``points`` takes from the labelled ``core`` (0: left out): each
+    connected piece of ``points`` (``eps`` apart) takes the one cartilage level it touches
+    (within ``eps``), or its side where it touches no named level; none where it touches both
+    sides or two levels, or nothing."""
+    out = np.zeros(len(points), int)
+    if not len(points) or not len(core):
+        return out
+    tree = cKDTree(core)
+    for piece in pieces(points, eps, 1):
+        near = tree.query_ball_point(points[piece], eps)
+        touched = np.unique(labels[np.concatenate([np.asarray(n, int) for n in near])])
+        if not len(touched):
+            continue
+        side = {_side(int(v)) for v in touched}
+        named = touched[touched > STERNUM]
+        if len(side) == 1 and len(named) <= 1:
+            out[piece] = named[0] if len(named) else side.pop()
+    return out
+
+
+def _side(label: int) -> int:
+    """LEFT or RIGHT for a side's label or one of its levels' (``LEVELLED``)."""
+    left = label == LEFT or LEVELLED[LEFT][0] < label < LEVELLED[RIGHT][0]
+    return LEFT if left else RIGHT
 
 
 def clean(points: np.ndarray, eps: float, min_samples: int, min_cluster: int):
@@ -162,10 +212,14 @@ def build_cloud(
     up: np.ndarray,
     seed: int,
     level_of: Callable[[np.ndarray], np.ndarray] | None = None,
+    ends: bool = False,
 ) -> tuple[pv.PolyData, CloudReport]:
     """P_us with labels left / right / sternum (and side and level, ``L3``, where
-    ``level_of`` tells a point's cartilage number), and what the cleaning removed."""
-    raw = surface_points(vol, spacing_mm, seed, up)
+    ``level_of`` tells a point's cartilage number), and what the cleaning removed; with
+    ``ends``, the volume's surface outside its core extends the core's pieces."""
+    surface = surface_points(vol, spacing_mm, seed, up)
+    core = in_core(vol, surface) if ends else np.ones(len(surface), bool)
+    raw, rest = surface[core], surface[~core]
     if len(raw) == 0:
         frames = int((vol.cartilage_hits > 0).any(axis=(1, 2)).sum())
         raise DataError(
@@ -189,15 +243,19 @@ def build_cloud(
         for k in np.unique(level[(sides == side) & (level > 0)]):
             labels[0][(sides == side) & (level == k)] = base + k
             names[base + int(k)] = f"{letter}{k}"
+    ext = extend(rest, pts, labels[0], PIECE_MM)
+    parts.append(rest[ext > 0])
+    labels.append(ext[ext > 0])
     cloud = labelled_points(np.concatenate(parts), np.concatenate(labels), names)
     report = CloudReport(
         len(raw),
+        int((ext > 0).sum()),
         kept,
         removed,
         dropped,
         int((sides == LEFT).sum()),
         int((sides == RIGHT).sum()),
-        sum(len(r) for r in parts[1:]),
+        sum(len(r) for r in parts[1:-1]),
         int((level > 0).sum()),
     )
     return cloud, report

@@ -25,7 +25,8 @@ def shift_poses(poses: np.ndarray, times: np.ndarray, offset_s: float) -> np.nda
     return interpolate_poses(times, poses, np.clip(times + offset_s, times[0], times[-1]))
 
 
-def _inputs(inputs: Mapping[str, Any]) -> tuple[Sweep, np.ndarray, np.ndarray]:
+def _inputs(inputs: Mapping[str, Any]) -> tuple[Sweep, np.ndarray, np.ndarray, np.ndarray]:
+    """The sweep, its cartilage masks, and its frames classed transition and cartilage."""
     sweep, masks, table = inputs["sweep"], inputs["masks"], inputs["classes"]
     if masks.frames.shape != sweep.frames.shape:
         raise DataError(
@@ -39,16 +40,16 @@ def _inputs(inputs: Mapping[str, Any]) -> tuple[Sweep, np.ndarray, np.ndarray]:
     if len(sweep.image_to_reference) != sweep.n_frames:
         raise DataError(f"sweep: {len(sweep.image_to_reference)} poses for {sweep.n_frames} frames")
     check_poses(sweep.image_to_reference)
-    use = np.array([n == "cartilage" for n in names])
-    if not use.any():
+    core = np.array([n == "cartilage" for n in names])
+    if not core.any():
         raise DataError("us_classes: no frame is classed cartilage, so nothing builds P_us")
     cart = masks.frames == CARTILAGE_MASK
-    if not cart[use].any():
+    if not cart[core].any():
         raise DataError(
-            f"us_masks: no cartilage pixel (value 1) in the {int(use.sum())} frames classed "
+            f"us_masks: no cartilage pixel (value 1) in the {int(core.sum())} frames classed "
             "cartilage"
         )
-    return sweep, cart, use
+    return sweep, cart, np.array([n == "transition" for n in names]), core
 
 
 def volume_image(vol: Volume) -> sitk.Image:
@@ -85,12 +86,16 @@ def against_truth(
     """Chamfer and coverage of P_us against the true cartilage 2-5 surface the probe scanned:
     its probe-facing part (``facing``) in voxels the cartilage frames reached. P_us points over
     ``BEYOND_MM`` from it lie on cartilages the truth leaves out (1, 6, 7 near the sweep lines):
-    their share is reported, and the Chamfer is taken over the rest."""
+    their share is reported, and the Chamfer is taken over the rest. Where the truth carries
+    each point's ``fraction`` along its cartilage (0 at the sternum), ``lateral_reach`` is the
+    least share of its length P_us reaches on any cartilage."""
     names = label_names(truth) if "label_names" in truth.field_data else {}
     values = [v for v, n in names.items() if n != "sternum"]
     t = np.asarray(truth.points, float)
+    keep = np.ones(len(t), bool)
     if values:
-        t = t[np.isin(np.asarray(truth.point_data["label"]), values)]
+        keep = np.isin(np.asarray(truth.point_data["label"]), values)
+        t = t[keep]
     idx = np.rint((t - vol.origin) / vol.spacing).astype(int)[:, ::-1]
     inside = np.all((idx >= 0) & (idx < np.array(vol.shape)), axis=1)
     scanned = np.zeros(len(t), bool)
@@ -103,6 +108,17 @@ def against_truth(
     to_truth = nearest_distances(pus, t)
     on = to_truth <= BEYOND_MM
     from_truth = nearest_distances(t[scanned], pus)
+    reach = {}
+    if values and "fraction" in truth.point_data:
+        label = np.asarray(truth.point_data["label"])[keep]
+        fraction = np.asarray(truth.point_data["fraction"])[keep]
+        gap, near = cKDTree(t).query(pus)
+        on_one = gap <= coverage_mm
+        reach = {
+            "lateral_reach": min(
+                _reach(fraction[near[on_one & (label[near] == v)]]) for v in values
+            )
+        }
     return {
         "chamfer_mm": float((to_truth[on].mean() + from_truth.mean()) / 2),
         "pus_to_truth_mm": float(to_truth[on].mean()),
@@ -111,12 +127,20 @@ def against_truth(
         "coverage": float((from_truth <= coverage_mm).mean()),
         "truth_scanned_points": float(scanned.sum()),
         "truth_scanned_share": float(scanned.mean()),
+        **reach,
     }
+
+
+def _reach(fraction: np.ndarray) -> float:
+    """How far out along its cartilage P_us reaches: the 99.5th percentile of the true
+    fractions at its points (a few stray points aside); 0 where none lies on it."""
+    return float(np.percentile(fraction, 99.5)) if len(fraction) else 0.0
 
 
 def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]:
     """Reconstruct the sweep and extract P_us (scored when the scene has the true surface)."""
-    sweep, cart, use = _inputs(inputs)
+    sweep, cart, transition, core = _inputs(inputs)
+    use = core | transition if p.transition_ends else core
     poses = sweep.image_to_reference
     if p.temporal_offset_ms:
         poses = shift_poses(poses, sweep.timestamps, p.temporal_offset_ms / 1000)
@@ -130,11 +154,12 @@ def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]
         p.interpolation,
         p.compounding,
         p.fill_mm,
+        core=core,
     )
     left = np.asarray(p.patient_left, float)
     if not np.linalg.norm(left) > 0:
         raise DataError("patient_left: must be a non-zero direction")
-    up = -poses[use, :3, 1].mean(0)  # towards the probe: against the beam (image rows)
+    up = -poses[core, :3, 1].mean(0)  # towards the probe: against the beam (image rows)
     up /= np.linalg.norm(up)
     head = np.cross(up, left)  # LPS: superior = left x posterior
     cloud, rep = build_cloud(
@@ -147,6 +172,7 @@ def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]
         up,
         p.seed,
         lambda pts: levels(pts, sweep, poses, head),
+        p.transition_ends,
     )
     truth = inputs.get("gt_surface")
     metrics = against_truth(cloud, vol, truth, up, p.coverage_mm) if truth is not None else {}
@@ -156,7 +182,8 @@ def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]
         "metrics": metrics,
         "diagnostics": {
             "frames": int(sweep.n_frames),
-            "cartilage_frames": int(use.sum()),
+            "cartilage_frames": int(core.sum()),
+            "transition_frames": int((use & ~core).sum()),  # compounded
             "grid": list(vol.shape[::-1]),
             "voxels_reached": int((vol.hits > 0).sum()),
             "voxels_filled": int(vol.filled.sum()),

@@ -4,7 +4,8 @@ Every pixel is carried into the reference frame by its frame's pose and splatted
 axis-aligned grid: to the nearest voxel (PNN) or to its eight neighbours with trilinear weights.
 Where several pixels meet in a voxel they are compounded (MEAN, MAXIMUM or LATEST). Two channels
 are compounded together: the B-mode intensity over all frames, and the cartilage mask over the
-frames the segmenter classed cartilage (each with its own hit count). Holes (voxels no pixel
+frames that show cartilage (each with its own hit count); the voxels where frames of a
+``core`` subset saw cartilage are marked apart. Holes (voxels no pixel
 reached inside the swept region) are filled by normalised Gaussian convolution. Work is done a
 chunk of frames at a time with torch scatter operations; no Python loop touches a pixel.
 """
@@ -31,8 +32,9 @@ class Volume:
     intensity: np.ndarray  # float32, 0-255
     cartilage: np.ndarray  # float32, fraction of cartilage-frame hits that were cartilage
     hits: np.ndarray  # float32, pixels that reached each voxel (all frames; weights if linear)
-    cartilage_hits: np.ndarray  # float32, the same over cartilage-class frames
+    cartilage_hits: np.ndarray  # float32, the same over the frames that show cartilage
     filled: np.ndarray  # bool, voxels given a value by hole filling
+    core: np.ndarray  # bool, voxels where a core frame's mask was cartilage
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -77,9 +79,12 @@ def reconstruct(
     compounding: str = "mean",
     fill_mm: float = 1.0,
     margin_mm: float = 1.0,
+    core: np.ndarray | None = None,
 ) -> Volume:
     """Compound ``images`` (N, H, W) uint8 and the boolean ``cartilage`` masks of the frames
-    where ``use`` (N,) is true, posed by ``poses`` (N, 4, 4: image mm -> reference mm)."""
+    where ``use`` (N,) is true, posed by ``poses`` (N, 4, 4: image mm -> reference mm);
+    ``Volume.core`` marks where the frames where ``core`` is true (all used ones if None) saw
+    cartilage."""
     if interpolation not in ("nearest", "linear"):
         raise ParamsError(f"interpolation: 'nearest' or 'linear', got {interpolation!r}")
     if compounding not in ("mean", "maximum", "latest"):
@@ -95,7 +100,8 @@ def reconstruct(
     if nvox > 2**31 - 1:
         raise ParamsError(f"voxel_mm: {voxel_mm} mm gives {nvox} voxels; use a coarser grid")
 
-    acc = {k: torch.zeros(nvox, dtype=torch.float32) for k in ("i", "n", "c", "m")}
+    core = use if core is None else np.asarray(core, bool) & use
+    acc = {k: torch.zeros(nvox, dtype=torch.float32) for k in ("i", "n", "c", "m", "k")}
     if compounding != "mean":
         key = {k: torch.full((nvox,), -1, dtype=torch.int64) for k in ("i", "c")}
     col = torch.arange(w, dtype=torch.float32) * (sx / voxel_mm)
@@ -117,9 +123,10 @@ def reconstruct(
         val = torch.from_numpy(images[part]).float()
         frame_use = torch.from_numpy(use[part])
         cart = torch.from_numpy(cartilage[part]) & frame_use[:, None, None]
+        core_cart = cart & torch.from_numpy(core[part])[:, None, None]
         if interpolation == "nearest":
             flat = _flat([torch.round(gd).to(torch.int32) for gd in g], strides)
-            _scatter(acc, flat, val, cart, frame_use, None)
+            _scatter(acc, flat, val, cart, frame_use, None, core_cart)
             if compounding != "mean":
                 fidx = torch.arange(part.start, part.stop)[:, None, None].expand(val.shape)
                 _scatter_key(key, compounding, flat, fidx, val, cart, frame_use)
@@ -133,7 +140,7 @@ def reconstruct(
                 for k in range(3):
                     wgt *= frac[k] if d[k] else 1 - frac[k]
                 flat = _flat([b + dk for b, dk in zip(base, d, strict=True)], strides)
-                _scatter(acc, flat, val, cart, frame_use, wgt)
+                _scatter(acc, flat, val, cart, frame_use, wgt, core_cart)
     shape = (int(dims[2]), int(dims[1]), int(dims[0]))
     hits = acc["n"].view(shape).numpy()
     cart_hits = acc["m"].view(shape).numpy()
@@ -152,8 +159,16 @@ def reconstruct(
         cart_frac = (key["c"].clamp_min(0) % 2).float().view(shape).numpy()
     intensity, filled = _fill(intensity, hits > 0, fill_mm / voxel_mm)
     cart_frac, _ = _fill(cart_frac, cart_hits > 0, fill_mm / voxel_mm)
+    seen_core = acc["k"].view(shape).numpy() > 0
     return Volume(
-        origin.astype(float), float(voxel_mm), intensity, cart_frac, hits, cart_hits, filled
+        origin.astype(float),
+        float(voxel_mm),
+        intensity,
+        cart_frac,
+        hits,
+        cart_hits,
+        filled,
+        seen_core,
     )
 
 
@@ -164,9 +179,10 @@ def _flat(ijk: list[torch.Tensor], strides: tuple[int, int, int]) -> torch.Tenso
     return out
 
 
-def _scatter(acc, flat, val, cart, frame_use, wgt) -> None:
-    """Sums per voxel: intensity and hits over all frames; hits over cartilage-class frames;
-    cartilage over those (only the few cartilage pixels are scattered)."""
+def _scatter(acc, flat, val, cart, frame_use, wgt, core_cart) -> None:
+    """Sums per voxel: intensity and hits over all frames; hits over the used frames;
+    cartilage over those, and over the core frames (only the few cartilage pixels are
+    scattered)."""
     ones = torch.ones_like(val) if wgt is None else wgt
     acc["i"].index_add_(0, flat.view(-1), (val if wgt is None else val * wgt).view(-1))
     acc["n"].index_add_(0, flat.view(-1), ones.view(-1))
@@ -174,6 +190,8 @@ def _scatter(acc, flat, val, cart, frame_use, wgt) -> None:
         acc["m"].index_add_(0, flat[frame_use].view(-1), ones[frame_use].view(-1))
     if cart.any():
         acc["c"].index_add_(0, flat[cart], ones[cart])
+    if core_cart.any():
+        acc["k"].index_add_(0, flat[core_cart], ones[core_cart])
 
 
 def _scatter_key(key, compounding, flat, fidx, val, cart, frame_use) -> None:

@@ -24,7 +24,7 @@ ROBOT_HZ, IMAGE_FPS = 100.0, 30.0
 # the outer lateral lines (2-3, 4-5) are the only ones to image cartilages 2 and 5: each runs
 # at most this far from that arc, so the whole cartilage is in view and, where the space widens
 # laterally, the rib on its other side is out of it (a frame showing a rib with a cartilage is a
-# transition frame, which P_us leaves out)
+# transition frame, which P_us leaves out unless told to take the cartilage ends they show)
 OUTER_ARC_MM = 8.0
 
 

@@ -136,7 +136,8 @@ def patient():
     return run_source(reg, "phantom.patient", {"seed": 5, "frames": 1600}, "test")
 
 
-def test_pus_from_true_masks_lies_on_the_true_cartilage_surface(patient) -> None:
+@pytest.fixture(scope="module")
+def true_masks(patient):
     from ribpath_usseg import GroundTruthParams
     from ribpath_usseg.method import run_ground_truth
 
@@ -146,10 +147,11 @@ def test_pus_from_true_masks_lies_on_the_true_cartilage_surface(patient) -> None
         "gt_classes": patient.get("gt_sweep_classes").data,
     }
     seg = run_ground_truth(inputs, GroundTruthParams())
-    out = run_compound(
-        {**seg, "sweep": inputs["sweep"], "gt_surface": patient.get("gt_cartilage_surface").data},
-        CompoundParams(),
-    )
+    return {**seg, "sweep": inputs["sweep"], "gt_surface": patient.get("gt_cartilage_surface").data}
+
+
+def test_pus_from_true_masks_lies_on_the_true_cartilage_surface(patient, true_masks) -> None:
+    out = run_compound(true_masks, CompoundParams())
     m = out["metrics"]
     assert m["chamfer_mm"] <= 0.6, m
     assert m["coverage"] >= 0.9, m
@@ -172,3 +174,42 @@ def test_pus_from_true_masks_lies_on_the_true_cartilage_surface(patient) -> None
     judged = levelled & (gap <= 2.0)
     assert levelled.sum() >= 0.8 * (side != "S").sum()
     assert (ours[judged] == true[judged]).mean() >= 0.99
+
+
+def test_transition_frames_carry_pus_to_each_cartilage_end(patient, true_masks) -> None:
+    plain = run_compound(true_masks, CompoundParams())
+    out = run_compound(true_masks, CompoundParams(transition_ends=True))
+    # frames classed cartilage stop where the rib comes into view
+    assert plain["metrics"]["lateral_reach"] < 0.9, plain["metrics"]
+    assert out["metrics"]["lateral_reach"] >= 0.97, out["metrics"]
+    assert out["metrics"]["coverage"] >= 0.98, out["metrics"]
+    assert out["diagnostics"]["transition_frames"] > 0 < out["diagnostics"]["extension_points"]
+    # every added point is named by the cartilage it lies on
+    cloud, truth = out["points"], patient.get("gt_cartilage_surface").data
+    names, true_names = label_names(cloud), label_names(truth)
+    ours = np.array([names[v] for v in np.asarray(cloud.point_data["label"])])
+    gap, near = cKDTree(truth.points).query(cloud.points)
+    true = np.array([true_names[v] for v in np.asarray(truth.point_data["label"])[near]])
+    judged = (np.char.str_len(ours) <= 3) & (gap <= 2.0)
+    assert (ours[judged] == true[judged]).mean() >= 0.99
+
+
+def test_transition_pieces_join_the_one_cartilage_they_touch() -> None:
+    from ribpath_compound.cloud import extend
+
+    def line(x0: float, y: float, n: int = 30) -> np.ndarray:
+        return np.column_stack([x0 + np.arange(n, dtype=float), np.full(n, y), np.zeros(n)])
+
+    core = np.vstack([line(10, 0), line(10, 20), line(-40, 0)])  # L4, L5, R4
+    labels = np.repeat([14, 15, 34], 30)
+    rest = np.vstack(
+        [
+            line(41, 0, 10),  # L4's lateral end
+            np.column_stack([np.full(18, 25.0), np.arange(1.0, 19.0) + 0.5, np.zeros(18)]),
+            line(-9, 0, 18),  # R4 to L4 below the sternum: both sides
+            line(100, 50, 5),  # touches nothing
+        ]
+    )
+    got = extend(rest, core, labels, 3.0)
+    assert (got[:10] == 14).all()
+    assert (got[10:] == 0).all()  # the bridge of L4 and L5, the one across, the loose one
