@@ -101,7 +101,9 @@ def reconstruct(
         raise ParamsError(f"voxel_mm: {voxel_mm} mm gives {nvox} voxels; use a coarser grid")
 
     core = use if core is None else np.asarray(core, bool) & use
-    acc = {k: torch.zeros(nvox, dtype=torch.float32) for k in ("i", "n", "c", "m", "k")}
+    apart = not np.array_equal(core, use)  # else the core is all the cartilage seen
+    keys = ("i", "n", "c", "m", "k") if apart else ("i", "n", "c", "m")
+    acc = {k: torch.zeros(nvox, dtype=torch.float32) for k in keys}
     if compounding != "mean":
         key = {k: torch.full((nvox,), -1, dtype=torch.int64) for k in ("i", "c")}
     col = torch.arange(w, dtype=torch.float32) * (sx / voxel_mm)
@@ -123,7 +125,7 @@ def reconstruct(
         val = torch.from_numpy(images[part]).float()
         frame_use = torch.from_numpy(use[part])
         cart = torch.from_numpy(cartilage[part]) & frame_use[:, None, None]
-        core_cart = cart & torch.from_numpy(core[part])[:, None, None]
+        core_cart = cart & torch.from_numpy(core[part])[:, None, None] if apart else None
         if interpolation == "nearest":
             flat = _flat([torch.round(gd).to(torch.int32) for gd in g], strides)
             _scatter(acc, flat, val, cart, frame_use, None, core_cart)
@@ -159,7 +161,7 @@ def reconstruct(
         cart_frac = (key["c"].clamp_min(0) % 2).float().view(shape).numpy()
     intensity, filled = _fill(intensity, hits > 0, fill_mm / voxel_mm)
     cart_frac, _ = _fill(cart_frac, cart_hits > 0, fill_mm / voxel_mm)
-    seen_core = acc["k"].view(shape).numpy() > 0
+    seen_core = acc["k" if apart else "c"].view(shape).numpy() > 0
     return Volume(
         origin.astype(float),
         float(voxel_mm),
@@ -190,7 +192,7 @@ def _scatter(acc, flat, val, cart, frame_use, wgt, core_cart) -> None:
         acc["m"].index_add_(0, flat[frame_use].view(-1), ones[frame_use].view(-1))
     if cart.any():
         acc["c"].index_add_(0, flat[cart], ones[cart])
-    if core_cart.any():
+    if core_cart is not None and core_cart.any():
         acc["k"].index_add_(0, flat[core_cart], ones[core_cart])
 
 
