@@ -6,7 +6,8 @@ For each simulated patient (or scene given), segments the sweep with ``usseg.gro
 ``usseg.cusnet`` (shipped weights unless ``--weights``), compounds with ``compounding.pnn``'s
 defaults, and again with ``transition_ends`` (the cartilage ends transition frames show), and
 prints Chamfer, coverage, how far out along its cartilages P_us reaches (the least share of a
-cartilage's length) and what DBSCAN removed, as a markdown table.
+cartilage's length) and what DBSCAN removed, as a markdown table; then, per segmentation, what
+its masks call the true cartilage pixels of the frames truly classed transition.
 """
 
 from __future__ import annotations
@@ -14,9 +15,11 @@ from __future__ import annotations
 import argparse
 import time
 
+import numpy as np
+
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
-from ribpath.scene import Scene
+from ribpath.scene import Scene, Sweep
 from ribpath_compound import CompoundParams
 from ribpath_compound.method import run_compound
 from ribpath_usseg import CusNetParams, GroundTruthParams
@@ -40,6 +43,7 @@ def main() -> None:
         "coverage | lateral reach | beyond 2-5 | outlier clusters (points) | seconds |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
+    calls = []
     for name, scene in scenes:
         inputs = {
             "sweep": scene.get("sweep").data,
@@ -51,6 +55,7 @@ def main() -> None:
                 out = run_ground_truth(inputs, GroundTruthParams())
             else:
                 out = run_cusnet(inputs, CusNetParams(weights=a.weights))
+            calls.append((name, label, transition_calls(out["masks"], inputs)))
             for ends in (False, True):
                 t = time.perf_counter()
                 res = run_compound(
@@ -71,6 +76,29 @@ def main() -> None:
                     f"{100 * m['pus_beyond_truth_share']:.1f} % | {d['outlier_clusters']} "
                     f"({d['outlier_points']}) | {dt:.1f} |"
                 )
+
+    print(
+        "\nWhat each segmentation calls the true cartilage pixels of the true transition frames:\n"
+    )
+    print("| patient | masks | " + " | ".join(VALUES) + " |")
+    print("|---|---|" + "---|" * len(VALUES))
+    for name, label, share in calls:
+        print(
+            f"| {name} | {label} | " + " | ".join(f"{100 * share[v]:.1f} %" for v in VALUES) + " |"
+        )
+
+
+VALUES = {"cartilage": 1, "rib": 2, "sternum": 3, "bone of unknown type": 4, "nothing": 0}
+
+
+def transition_calls(masks: Sweep, inputs: dict) -> dict[str, float]:
+    """Share of the true cartilage pixels of the truly transition frames per value the masks
+    give them."""
+    truth = inputs["gt_masks"].frames
+    frames = np.array(inputs["gt_classes"]["frame_class"]) == "transition"
+    true = truth[frames] == VALUES["cartilage"]
+    got = masks.frames[frames][true]
+    return {k: float((got == v).mean()) if got.size else 0.0 for k, v in VALUES.items()}
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 from ribpath import DataError
 from ribpath.geometry import interpolate_poses, nearest_distances
 from ribpath.scene import Sweep, label_names
-from ribpath.vocabulary import CARTILAGE_MASK
+from ribpath.vocabulary import CARTILAGE_MASK, UNKNOWN_BONE_MASK
 from ribpath_compound import CompoundParams
 
 from .cloud import STERNUM, build_cloud
@@ -141,6 +141,8 @@ def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]
     """Reconstruct the sweep and extract P_us (scored when the scene has the true surface)."""
     sweep, cart, transition, core = _inputs(inputs)
     use = core | transition if p.transition_ends else core
+    # a segmenter unsure of a bone's type (CUS-Net on transition frames) says nothing of cartilage
+    unknown = inputs["masks"].frames == UNKNOWN_BONE_MASK if p.transition_ends else None
     poses = sweep.image_to_reference
     if p.temporal_offset_ms:
         poses = shift_poses(poses, sweep.timestamps, p.temporal_offset_ms / 1000)
@@ -155,6 +157,7 @@ def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]
         p.compounding,
         p.fill_mm,
         core=core,
+        unknown=unknown,
     )
     left = np.asarray(p.patient_left, float)
     if not np.linalg.norm(left) > 0:

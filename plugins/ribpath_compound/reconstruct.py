@@ -80,11 +80,13 @@ def reconstruct(
     fill_mm: float = 1.0,
     margin_mm: float = 1.0,
     core: np.ndarray | None = None,
+    unknown: np.ndarray | None = None,
 ) -> Volume:
     """Compound ``images`` (N, H, W) uint8 and the boolean ``cartilage`` masks of the frames
     where ``use`` (N,) is true, posed by ``poses`` (N, 4, 4: image mm -> reference mm);
     ``Volume.core`` marks where the frames where ``core`` is true (all used ones if None) saw
-    cartilage."""
+    cartilage. Pixels where ``unknown`` (N, H, W) is true (bone whose type the segmenter could
+    not tell) are no evidence either way: the cartilage channel leaves them out."""
     if interpolation not in ("nearest", "linear"):
         raise ParamsError(f"interpolation: 'nearest' or 'linear', got {interpolation!r}")
     if compounding not in ("mean", "maximum", "latest"):
@@ -124,7 +126,12 @@ def reconstruct(
         ]
         val = torch.from_numpy(images[part]).float()
         frame_use = torch.from_numpy(use[part])
-        cart = torch.from_numpy(cartilage[part]) & frame_use[:, None, None]
+        unsure = None if unknown is None else unknown[part] & use[part, None, None]
+        if unsure is not None and unsure.any():  # per pixel: the used frames' evidence
+            frame_use = frame_use[:, None, None] & ~torch.from_numpy(unsure)
+            cart = torch.from_numpy(cartilage[part]) & frame_use
+        else:
+            cart = torch.from_numpy(cartilage[part]) & frame_use[:, None, None]
         core_cart = cart & torch.from_numpy(core[part])[:, None, None] if apart else None
         if interpolation == "nearest":
             flat = _flat([torch.round(gd).to(torch.int32) for gd in g], strides)

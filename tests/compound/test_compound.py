@@ -50,6 +50,25 @@ def test_sphere_recovered_within_half_a_voxel() -> None:
     assert vol.intensity[inside].mean() > 190 and vol.intensity[vol.cartilage < 0.1].max() <= 60
 
 
+@pytest.mark.parametrize("interpolation", ["nearest", "linear"])
+def test_bone_of_unknown_type_is_no_evidence_against_cartilage(interpolation: str) -> None:
+    images, masks, poses, _ = plane_sweep(0.25)
+    use = np.ones(len(masks), bool)
+    unsure = masks & (np.arange(len(masks)) % 2 == 1)[:, None, None]  # every other frame
+    kept = masks & ~unsure
+    # as cartilage-free pixels the unsure frames halve the sphere's cartilage share; as
+    # unknown they leave it whole, and the core marks what the sure frames saw
+    said_no = reconstruct(images, kept, use, poses, SPACING, 0.5, interpolation, fill_mm=0)
+    core = np.arange(len(masks)) % 2 == 0
+    vol = reconstruct(
+        images, kept, use, poses, SPACING, 0.5, interpolation, fill_mm=0, core=core, unknown=unsure
+    )
+    sphere = said_no.cartilage > 0
+    assert np.median(said_no.cartilage[sphere]) <= 0.5
+    assert np.median(vol.cartilage[sphere]) == 1.0
+    assert vol.core[vol.cartilage > 0.5].mean() > 0.95
+
+
 def test_hole_filling_leaves_no_empty_voxel_inside_the_swept_slab() -> None:
     images, masks, poses, _ = plane_sweep(1.2)  # frames 1.2 mm apart: gaps at 0.5 mm voxels
     use = np.ones(len(masks), bool)
