@@ -99,8 +99,9 @@ def surface_points(vol: Volume, spacing_mm: float, seed: int, up: np.ndarray) ->
 
 
 def in_core(vol: Volume, points: np.ndarray) -> np.ndarray:
-    """Which surface points lie where a core frame saw cartilage: any of the eight voxels
-    around the point (the surface runs between cartilage and non-cartilage voxels)."""
+    """Which surface points lie where a core frame saw cartilage (``vol.core``): any of the
+    eight voxels around the point (the surface runs between cartilage and non-cartilage
+    voxels)."""
     rel = (points - vol.origin) / vol.spacing  # x y z voxel coordinates
     out = np.zeros(len(points), bool)
     top = np.array(vol.shape[::-1]) - 1
@@ -212,13 +213,12 @@ def build_cloud(
     up: np.ndarray,
     seed: int,
     level_of: Callable[[np.ndarray], np.ndarray] | None = None,
-    ends: bool = False,
 ) -> tuple[pv.PolyData, CloudReport]:
     """P_us with labels left / right / sternum (and side and level, ``L3``, where
-    ``level_of`` tells a point's cartilage number), and what the cleaning removed; with
-    ``ends``, the volume's surface outside its core extends the core's pieces."""
+    ``level_of`` tells a point's cartilage number), and what the cleaning removed; where the
+    volume marks a core, its surface outside it extends the core's pieces."""
     surface = surface_points(vol, spacing_mm, seed, up)
-    core = in_core(vol, surface) if ends else np.ones(len(surface), bool)
+    core = np.ones(len(surface), bool) if vol.core is None else in_core(vol, surface)
     raw, rest = surface[core], surface[~core]
     if len(raw) == 0:
         frames = int((vol.cartilage_hits > 0).any(axis=(1, 2)).sum())

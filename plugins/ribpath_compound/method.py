@@ -84,7 +84,7 @@ def against_truth(
     cloud: Any, vol: Volume, truth: Any, up: np.ndarray, coverage_mm: float
 ) -> dict[str, float]:
     """Chamfer and coverage of P_us against the true cartilage 2-5 surface the probe scanned:
-    its probe-facing part (``facing``) in voxels the cartilage frames reached. P_us points over
+    its probe-facing part (``facing``) in voxels the compounded frames reached. P_us points over
     ``BEYOND_MM`` from it lie on cartilages the truth leaves out (1, 6, 7 near the sweep lines):
     their share is reported, and the Chamfer is taken over the rest. Where the truth carries
     each point's ``fraction`` along its cartilage (0 at the sternum), ``lateral_reach`` is the
@@ -175,7 +175,6 @@ def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]
         up,
         p.seed,
         lambda pts: levels(pts, sweep, poses, head),
-        p.transition_ends,
     )
     truth = inputs.get("gt_surface")
     metrics = against_truth(cloud, vol, truth, up, p.coverage_mm) if truth is not None else {}

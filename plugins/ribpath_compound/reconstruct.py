@@ -30,11 +30,11 @@ class Volume:
     origin: np.ndarray  # (3,) mm, centre of voxel (0, 0, 0), x y z
     spacing: float
     intensity: np.ndarray  # float32, 0-255
-    cartilage: np.ndarray  # float32, fraction of cartilage-frame hits that were cartilage
+    cartilage: np.ndarray  # float32, fraction of the compounded frames' hits that were cartilage
     hits: np.ndarray  # float32, pixels that reached each voxel (all frames; weights if linear)
     cartilage_hits: np.ndarray  # float32, the same over the frames that show cartilage
     filled: np.ndarray  # bool, voxels given a value by hole filling
-    core: np.ndarray  # bool, voxels where a core frame's mask was cartilage
+    core: np.ndarray | None  # bool, voxels where a core frame's mask was cartilage (None: all)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -84,9 +84,10 @@ def reconstruct(
 ) -> Volume:
     """Compound ``images`` (N, H, W) uint8 and the boolean ``cartilage`` masks of the frames
     where ``use`` (N,) is true, posed by ``poses`` (N, 4, 4: image mm -> reference mm);
-    ``Volume.core`` marks where the frames where ``core`` is true (all used ones if None) saw
-    cartilage. Pixels where ``unknown`` (N, H, W) is true (bone whose type the segmenter could
-    not tell) are no evidence either way: the cartilage channel leaves them out."""
+    ``Volume.core`` marks where the frames where ``core`` is true saw cartilage (None when
+    they are all the used ones). Pixels where ``unknown`` (N, H, W) is true (bone whose type
+    the segmenter could not tell) are no evidence either way: the cartilage channel leaves
+    them out."""
     if interpolation not in ("nearest", "linear"):
         raise ParamsError(f"interpolation: 'nearest' or 'linear', got {interpolation!r}")
     if compounding not in ("mean", "maximum", "latest"):
@@ -168,7 +169,7 @@ def reconstruct(
         cart_frac = (key["c"].clamp_min(0) % 2).float().view(shape).numpy()
     intensity, filled = _fill(intensity, hits > 0, fill_mm / voxel_mm)
     cart_frac, _ = _fill(cart_frac, cart_hits > 0, fill_mm / voxel_mm)
-    seen_core = acc["k" if apart else "c"].view(shape).numpy() > 0
+    seen_core = acc["k"].view(shape).numpy() > 0 if apart else None
     return Volume(
         origin.astype(float),
         float(voxel_mm),

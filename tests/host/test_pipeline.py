@@ -131,3 +131,11 @@ def test_default_pipeline_covers_the_chain():
     from ribpath.stages import CHAIN
 
     assert [s.stage for s in load_pipeline().steps] == CHAIN
+
+
+def test_the_benchmarks_transition_ends_pipeline_is_the_default_but_that_setting():
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "benchmarks" / "pipelines" / "transition-ends.toml"
+    want = apply_overrides(load_pipeline(), ["compounding.transition_ends=true"])
+    assert load_pipeline(path).steps == want.steps
