@@ -2,13 +2,16 @@
 
 Frames the classifier calls cartilage go through the cartilage fine network and, when their
 mask is anatomically implausible, the VAE snap (nearest valid shape, fused with the mask); the
-others through the mixed fine network.
+others through the mixed fine network, which marks bone and which of it is cartilage: in a frame
+classed transition (a cartilage meeting its rib) that cartilage is named, the rest of the bone
+is of unknown type.
 The classifier was trained with class-balanced cross-entropy, so its softmax answers as if
 every class were equally common; the log of the training frames' class frequencies (stored with
 its weights) is added to its logits before the argmax, the Bayes correction back to the class
 mix a sweep has (logit adjustment, Menon et al., ICLR 2021).
 Output mask values follow the simulator's: 1 cartilage, 2 rib, 3 sternum, and 4 for bone in a
-frame classed background or transition (its type is not known).
+frame classed background, or a transition frame's bone that is not cartilage (its type is not
+known).
 """
 
 from __future__ import annotations
@@ -22,11 +25,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .data import BONE_VALUE, CARTILAGE, CLASSES, MASK_VALUES, to_input
-from .nets import Classifier, FineNet, MaskVAE, coarse_net, unet
+from .data import BONE_VALUE, CARTILAGE, CLASSES, MASK_VALUES, TRANSITION, to_input
+from .nets import MIXED_OUTPUTS, Classifier, FineNet, MaskVAE, coarse_net, unet
 from .sequence import smooth_sweep
 from .shape import BAND_PX, Snapper, plausible, repair
-from .weights import SHIPPED, grid_spacing, load_config, load_part
+from .weights import SHIPPED, grid_spacing, head_outputs, load_config, load_part
 
 MULTIPLE = 16  # the networks' output stride: a canvas side is a multiple of it
 
@@ -102,8 +105,9 @@ class CusNet:
         prior = held.get("class_prior")  # absent from weights trained before it was stored
         self.log_prior = torch.log(prior.float()) if prior is not None else torch.zeros(1)
         self.fine = {}
-        for part in ("fine_mixed", "fine_cartilage"):
-            self.fine[part] = FineNet(cfg, self.classifier.features)
+        for part, outputs in (("fine_mixed", MIXED_OUTPUTS), ("fine_cartilage", 1)):
+            outputs = head_outputs(self.folder, part, outputs)  # 1: mixed weights of old
+            self.fine[part] = FineNet(cfg, self.classifier.features, outputs)
             load_part(self.folder, part, self.fine[part])
         self.vae = MaskVAE(cfg)
         bank = load_part(self.folder, "vae", self.vae)["bank"].float().numpy()
@@ -160,16 +164,21 @@ class CusNet:
                 cam = self.classifier.cam(feats, cls, grid.canvas)
                 t = tick("cam", t)
                 fine = torch.zeros_like(c)
+                typed = torch.full_like(c, -1.0)  # the mixed network's cartilage logits
                 is_cart = cls == CARTILAGE
                 routes = (("fine_cartilage", is_cart), ("fine_mixed", ~is_cart))
                 if fine_for_all:
                     routes = ((fine_for_all, torch.ones_like(is_cart)),)
                 for name, sel in routes:
                     if sel.any():
-                        fine[sel] = self.fine[name](torch.cat([x, cam], 1)[sel], feats[sel])
+                        out = self.fine[name](torch.cat([x, cam], 1)[sel], feats[sel])
+                        fine[sel] = out[:, :1]
+                        if out.shape[1] > 1:
+                            typed[sel] = out[:, 1:]
                 t = tick("fine", t)
                 fine = grid.crop(fine)
                 binary = _up(fine, h, w)
+                named = _up(grid.crop(typed), h, w) & (cls == TRANSITION).numpy()[:, None, None]
                 if keep:
                     coarse_all[part] = _up(grid.crop(c), h, w)
                     fine_all[part] = binary
@@ -178,6 +187,7 @@ class CusNet:
                     t = tick("vae", t)
                 cls_np = cls.numpy()
                 masks[part] = binary * VALUE_OF_CLASS[cls_np][:, None, None]
+                masks[part][binary & named] = MASK_VALUES["cartilage"]
                 classes_out[part] = cls_np
                 probs[part] = torch.softmax(logits, 1).numpy()
         return Segmentation(masks, classes_out, probs, coarse_all, fine_all, snapped, dict(sec))

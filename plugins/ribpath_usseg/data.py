@@ -22,6 +22,7 @@ from . import slicer_sequence
 
 CLASSES = FRAME_CLASSES
 CARTILAGE = CLASSES.index("cartilage")
+TRANSITION = CLASSES.index("transition")
 BONE_VALUE = UNKNOWN_BONE_MASK
 
 

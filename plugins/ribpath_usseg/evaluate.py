@@ -13,7 +13,7 @@ from scipy.ndimage import binary_dilation, distance_transform_edt
 from sklearn.metrics import roc_auc_score
 
 from .cusnet import CusNet, UNetBaseline
-from .data import CARTILAGE, CLASSES, Frames, paper_test_set
+from .data import CARTILAGE, CLASSES, TRANSITION, Frames, paper_test_set
 from .shape import BAND_PX, fuse, plausible
 
 
@@ -126,7 +126,9 @@ def vae_on_decayed(net: CusNet, masks: np.ndarray, seed: int) -> dict[str, Any]:
 
 def evaluate(weights: Path, test: Frames, seed: int = 0) -> dict[str, Any]:
     """Tables I and II and the VAE figures on the paper's test protocol (per unseen subject:
-    50 background, 50 sternum, 50 rib, 50 transition, 500 cartilage frames)."""
+    50 background, 50 sternum, 50 rib, 50 transition, 500 cartilage frames). Table II also
+    has the cartilage the mixed network names in the true transition frames, alone and in the
+    chain (the cartilage's lateral ends, which those frames hold)."""
     f = test.take(paper_test_set(test.classes, test.subject, seed))
     net = CusNet(weights)
     seg = net.segment(f.images, keep=True)
@@ -137,6 +139,9 @@ def evaluate(weights: Path, test: Frames, seed: int = 0) -> dict[str, Any]:
     cart = f.classes == CARTILAGE
     true_cart = f.masks == 1
     with_vae = net.segment(f.images[cart], vae=True, fine_for_all="fine_cartilage")
+    trans = f.classes == TRANSITION
+    as_transition = np.full(int(trans.sum()), TRANSITION)
+    named = net.segment(f.images[trans], vae=False, classes=as_transition).masks == 1
     table2 = [
         _row("coarse: U-Net", base.masks > 0, bone),
         _row("coarse: DeepLabV3+", seg.coarse, bone),
@@ -144,6 +149,10 @@ def evaluate(weights: Path, test: Frames, seed: int = 0) -> dict[str, Any]:
         _row("fine cartilage", cart_only.masks[cart] > 0, true_cart[cart]),
         _row("fine cartilage + VAE", with_vae.masks > 0, true_cart[cart]),
         _row("CUS-Net chain, cartilage", seg.masks[cart] == 1, true_cart[cart]),
+        _row("fine mixed, cartilage (true transition frames)", named, true_cart[trans]),
+        _row(
+            "CUS-Net chain, cartilage of transition frames", seg.masks[trans] == 1, true_cart[trans]
+        ),
     ]
     vae = vae_on_decayed(net, true_cart[cart][:200], seed)
     vae.pop("examples")

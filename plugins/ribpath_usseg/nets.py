@@ -140,10 +140,16 @@ class CBAM(nn.Module):
         return x * torch.sigmoid(self.spatial(s))
 
 
-class FineNet(nn.Module):
-    """DeepLabV3+ on B-mode + CAM; ASPP output fused with the classifier's features, CBAM."""
+MIXED_OUTPUTS = 2  # the mixed network's logit maps: bone, and the cartilage among it
 
-    def __init__(self, cfg: NetConfig, classifier_features: int) -> None:
+
+class FineNet(nn.Module):
+    """DeepLabV3+ on B-mode + CAM; ASPP output fused with the classifier's features, CBAM.
+
+    ``outputs`` logit maps: 1 for the cartilage network (cartilage); 2 for the mixed network
+    (bone, and which of it is cartilage: a transition frame shows both)."""
+
+    def __init__(self, cfg: NetConfig, classifier_features: int, outputs: int = 1) -> None:
         super().__init__()
         dc = cfg.decoder_channels
         self.encoder = get_encoder(cfg.seg_encoder, in_channels=2, depth=5, output_stride=16)
@@ -154,7 +160,7 @@ class FineNet(nn.Module):
             nn.Conv2d(dc + classifier_features, dc, 1, bias=False), nn.BatchNorm2d(dc), nn.ReLU()
         )
         self.cbam = CBAM(dc)
-        self.head = SegmentationHead(dc, 1, upsampling=4)
+        self.head = SegmentationHead(dc, outputs, upsampling=4)
 
     def forward(self, x: torch.Tensor, classifier_features: torch.Tensor) -> torch.Tensor:
         feats = self.encoder(x)

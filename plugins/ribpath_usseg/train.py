@@ -2,7 +2,8 @@
 
 Order: coarse DeepLabV3+ (Dice); the classifier on B-mode + coarse mask
 (class-balanced cross-entropy); the two fine networks on B-mode + CAM with the classifier's
-features (mixed: Dice; cartilage: (1 - alpha) Dice + alpha boundary loss, alpha 0.01 + 0.01 per
+features (mixed: Dice on bone plus Dice on the cartilage among it, the latter only on frames
+whose bone is typed; cartilage: (1 - alpha) Dice + alpha boundary loss, alpha 0.01 + 0.01 per
 epoch); the VAE on true cartilage masks (BCE + KL) and its bank of valid latents; last the
 U-Net baseline (cross-entropy + Dice), which the chain does not use. Frames of the
 training subjects are split 6:2:2 (paper); the validation part drives the learning-rate halving
@@ -42,9 +43,25 @@ from .data import (
     to_target,
 )
 from .losses import boundary_loss, dice_loss, signed_distance, vae_loss
-from .nets import CONFIGS, Classifier, FineNet, MaskVAE, NetConfig, coarse_net, unet
+from .nets import (
+    CONFIGS,
+    MIXED_OUTPUTS,
+    Classifier,
+    FineNet,
+    MaskVAE,
+    NetConfig,
+    coarse_net,
+    unet,
+)
 from .shape import build_bank
-from .weights import SHIPPED, grid_spacing, load_config, load_part, record_config, save_part
+from .weights import (
+    SHIPPED,
+    grid_spacing,
+    load_config,
+    load_part,
+    record_config,
+    save_part,
+)
 
 Log = Callable[[dict[str, Any]], None]
 
@@ -235,7 +252,7 @@ def train_all(
                 save_part(out, name, model, {**held, **missing})
             return previous.get(name, {"resumed": True})
         if start is not None:
-            held = load_part(start, name, model)
+            held = load_part(start, name, model, widen_head=True)
             extra = {**extra, **{k: (lambda v=v: v) for k, v in held.items() if k == "class_prior"}}
         result = fit(name, model, loss, idx_tr, idx_va, epochs, sch.lr, batch, seed, record)
         save_part(out, name, model, {k: make() for k, make in extra.items()})
@@ -292,31 +309,34 @@ def train_all(
         return torch.cat([x, cam], 1), feats
 
     dist = torch.from_numpy(signed_distance(d.cart.numpy()))
-    for part, target, idx_tr, idx_va, epochs in (
-        ("fine_mixed", d.bone, tr, va, sch.fine_mixed),
+    typed = ~(d.labels == BONE_VALUE).flatten(1).any(1)  # frames whose bone has its types
+    for part, outputs, idx_tr, idx_va, epochs in (
+        ("fine_mixed", MIXED_OUTPUTS, tr, va, sch.fine_mixed),
         (
             "fine_cartilage",
-            d.cart,
+            1,
             tr[d.classes[tr] == CARTILAGE],
             va[d.classes[va] == CARTILAGE],
             sch.fine_cartilage,
         ),
     ):
         torch.manual_seed(seed + 4)
-        fine = FineNet(cfg, clf.features)
+        fine = FineNet(cfg, clf.features, outputs)
         _init_from_coarse(fine, coarse)
-        boundary = part == "fine_cartilage"
+        mixed = part == "fine_mixed"
 
-        def fine_loss(i, epoch, training, fine=fine, target=target, boundary=boundary):
-            x, m, y, dm = d.x[i], coarse_mask[i], target[i], dist[i]
+        def fine_loss(i, epoch, training, fine=fine, mixed=mixed):
+            x, m, bone, cart, dm = d.x[i], coarse_mask[i], d.bone[i], d.cart[i], dist[i]
             if training:
-                x, m, y, dm = augment(x, m, y, dm)
+                x, m, bone, cart, dm = augment(x, m, bone, cart, dm)
             inp, feats = fine_inputs(x, m)
             logits = fine(inp, feats)
-            if not boundary:
-                return dice_loss(logits, y)
+            if mixed:  # bone, and the cartilage among it where the frame's types are known
+                k = typed[i]
+                named = dice_loss(logits[k, 1:], cart[k]) if k.any() else logits.sum() * 0
+                return dice_loss(logits[:, :1], bone) + named
             alpha = min(0.01 * (epoch + 1), 1.0)
-            return (1 - alpha) * dice_loss(logits, y) + alpha * boundary_loss(logits, dm)
+            return (1 - alpha) * dice_loss(logits, cart) + alpha * boundary_loss(logits, dm)
 
         summary[part] = train_part(part, fine, fine_loss, idx_tr, idx_va, epochs, sch.batch)
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
@@ -72,8 +73,26 @@ def load_config(folder: Path) -> NetConfig:
         raise DataError(f"{path}: not a CUS-Net config ({e})") from None
 
 
-def load_part(folder: Path, name: str, model: nn.Module) -> dict[str, torch.Tensor]:
-    """Load ``name`` into ``model``; return the extra tensors stored beside the weights."""
+def head_outputs(folder: Path, name: str, default: int) -> int:
+    """How many logit maps part ``name``'s stored head gives (``default`` when there is no such
+    file: :func:`load_part` then says so). Mixed networks trained before it also named
+    cartilage give one."""
+    path = folder / f"{name}.safetensors"
+    try:
+        with safe_open(str(path), "pt") as f:
+            return f.get_slice("head.0.weight").get_shape()[0]
+    except Exception:  # missing or unreadable: load_part reports it
+        return default
+
+
+def load_part(
+    folder: Path, name: str, model: nn.Module, widen_head: bool = False
+) -> dict[str, torch.Tensor]:
+    """Load ``name`` into ``model``; return the extra tensors stored beside the weights.
+
+    ``widen_head``: where the stored head gives fewer maps than the model's (a mixed network
+    from before it named cartilage), each missing map starts as a copy of the first: a start
+    for fine-tuning, never weights to segment with."""
     path = folder / f"{name}.safetensors"
     if not path.is_file():
         raise DataError(f"{path}: missing (train with 'ribpath train usseg')")
@@ -88,6 +107,10 @@ def load_part(folder: Path, name: str, model: nn.Module) -> dict[str, torch.Tens
         for k, v in tensors.items()
         if not k.startswith("extra.")
     }
+    if widen_head:
+        for k, v in state.items():
+            if k.startswith("head.") and k in own and len(v) < len(own[k]):
+                state[k] = v[:1].expand_as(own[k]).clone()
     try:
         model.load_state_dict(state)
     except RuntimeError as e:

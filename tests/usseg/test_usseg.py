@@ -1,9 +1,11 @@
 """US segmentation: CUS-Net's parts, a tiny training run, the shipped weights on an unseen
-simulated sweep, CAM localisation, the VAE snap, and refusals."""
+simulated sweep, the cartilage of transition frames, CAM localisation, the VAE snap, weights of
+an older layout, and refusals."""
 
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -13,12 +15,13 @@ from safetensors.torch import load_file, save_file
 from ribpath import DataError
 from ribpath_usseg import CusNetParams, GroundTruthParams
 from ribpath_usseg.cusnet import CusNet
-from ribpath_usseg.data import CARTILAGE, Frames, class_indices, to_target
+from ribpath_usseg.data import CARTILAGE, TRANSITION, Frames, class_indices, to_target
 from ribpath_usseg.evaluate import decay, dice_iou
 from ribpath_usseg.method import run_cusnet, run_ground_truth
-from ribpath_usseg.nets import CONFIGS, Classifier, FineNet, MaskVAE, coarse_net
+from ribpath_usseg.nets import CONFIGS, MIXED_OUTPUTS, Classifier, FineNet, MaskVAE, coarse_net
 from ribpath_usseg.shape import fuse, plausible
 from ribpath_usseg.train import Schedule, train_all
+from ribpath_usseg.weights import SHIPPED, load_part
 
 
 @pytest.fixture(scope="module")
@@ -111,6 +114,46 @@ def test_shipped_weights_segment_an_unseen_sweep(unseen) -> None:
     assert len(out["classes"]["frame_class"]) == masks.n_frames
     again = run_cusnet(unseen, CusNetParams())
     assert np.array_equal(again["masks"].frames, masks.frames)
+
+
+def _transition_frames(unseen: dict) -> tuple[np.ndarray, np.ndarray]:
+    classes = class_indices(unseen["gt_classes"], "test")
+    pick = classes == TRANSITION
+    return unseen["sweep"].frames[pick], unseen["gt_masks"].frames[pick]
+
+
+def test_the_cartilage_of_a_transition_frame_is_named(unseen) -> None:
+    """A transition frame (a cartilage meeting its rib) holds the cartilage's lateral end: the
+    mixed network names that cartilage (value 1) and leaves the rib's bone of unknown type
+    (value 4), so compounding can take the ends without the rib."""
+    frames, truth = _transition_frames(unseen)
+    masks = CusNet().segment(frames, classes=np.full(len(frames), TRANSITION)).masks
+    named, cart, rib = masks == 1, truth == 1, truth == 2
+    dice = 2 * (named & cart).sum() / (named.sum() + cart.sum())
+    assert dice >= 0.8, dice
+    assert (named & rib).sum() <= 0.2 * rib.sum(), ((named & rib).sum(), rib.sum())
+    assert ((masks == 4) & rib).sum() >= 0.5 * rib.sum()
+
+
+def test_mixed_weights_that_name_no_cartilage_still_load(unseen, tmp_path) -> None:
+    """A weights folder whose mixed network gives bone only (trained before it named
+    cartilage) segments as it did: all of a transition frame's bone of unknown type. As a
+    start for fine-tuning, its cartilage map begins as a copy of its bone map."""
+    old = tmp_path / "old"
+    shutil.copytree(SHIPPED, old)
+    part = old / "fine_mixed.safetensors"
+    stored = load_file(str(part))
+    save_file({k: v[:1] if k.startswith("head.") else v for k, v in stored.items()}, str(part))
+    frames = _transition_frames(unseen)[0]
+    masks = CusNet(old).segment(frames[:8], classes=np.full(8, TRANSITION)).masks
+    assert set(np.unique(masks)) == {0, 4}
+    cfg = CONFIGS["lite"]
+    fine = FineNet(cfg, Classifier(cfg).features, MIXED_OUTPUTS)
+    with pytest.raises(DataError, match="fine_mixed.safetensors: weights do not fit"):
+        load_part(old, "fine_mixed", fine)
+    load_part(old, "fine_mixed", fine, widen_head=True)
+    w = fine.head[0].weight
+    assert w.shape[0] == MIXED_OUTPUTS and torch.equal(w[0], w[1])
 
 
 def test_cam_peaks_inside_the_cartilage(unseen) -> None:
