@@ -6,7 +6,8 @@ For each simulated patient (or scene given), segments the sweep with ``usseg.gro
 ``usseg.cusnet`` (shipped weights unless ``--weights``), compounds with ``compounding.pnn``'s
 defaults, and again with ``transition_ends`` (the cartilage ends transition frames show), and
 prints Chamfer, coverage, how far out along its cartilages P_us reaches (the least share of a
-cartilage's length) and what DBSCAN removed, as a markdown table; then, per segmentation, what
+cartilage's length), how much of a cartilage's sternal end it misses (the largest share) and
+what DBSCAN removed, as a markdown table; then, per segmentation, what
 its masks call the true cartilage pixels of the frames truly classed transition.
 """
 
@@ -39,10 +40,10 @@ def main() -> None:
         for s in a.seeds
     ]
     print(
-        "| patient | masks | transition ends | Chamfer (mm) | P_us->truth | truth->P_us | "
-        "coverage | lateral reach | beyond 2-5 | outlier clusters (points) | seconds |"
+        "| patient | masks | transition ends | Chamfer (mm) | P_us->truth | truth->P_us | coverage "
+        "| lateral reach | sternal gap | beyond 2-5 | outlier clusters (points) | seconds |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     calls = []
     for name, scene in scenes:
         inputs = {
@@ -73,6 +74,7 @@ def main() -> None:
                     f"| {name} | {label} | {'yes' if ends else 'no'} | {m['chamfer_mm']:.3f} | "
                     f"{m['pus_to_truth_mm']:.3f} | {m['truth_to_pus_mm']:.3f} | "
                     f"{100 * m['coverage']:.1f} % | {100 * m['lateral_reach']:.1f} % | "
+                    f"{100 * m['sternal_gap']:.1f} % | "
                     f"{100 * m['pus_beyond_truth_share']:.1f} % | {d['outlier_clusters']} "
                     f"({d['outlier_points']}) | {dt:.1f} |"
                 )

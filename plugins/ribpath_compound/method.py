@@ -88,7 +88,8 @@ def against_truth(
     ``BEYOND_MM`` from it lie on cartilages the truth leaves out (1, 6, 7 near the sweep lines):
     their share is reported, and the Chamfer is taken over the rest. Where the truth carries
     each point's ``fraction`` along its cartilage (0 at the sternum), ``lateral_reach`` is the
-    least share of its length P_us reaches on any cartilage."""
+    least share of its length P_us reaches on any cartilage, and ``sternal_gap`` the largest
+    share, from the sternal end, that P_us misses."""
     names = label_names(truth) if "label_names" in truth.field_data else {}
     values = [v for v, n in names.items() if n != "sternum"]
     t = np.asarray(truth.points, float)
@@ -114,10 +115,10 @@ def against_truth(
         fraction = np.asarray(truth.point_data["fraction"])[keep]
         gap, near = cKDTree(t).query(pus)
         on_one = gap <= coverage_mm
+        seen = [fraction[near[on_one & (label[near] == v)]] for v in values]
         reach = {
-            "lateral_reach": min(
-                _reach(fraction[near[on_one & (label[near] == v)]]) for v in values
-            )
+            "lateral_reach": min(_reach(f) for f in seen),
+            "sternal_gap": max(_gap(f) for f in seen),
         }
     return {
         "chamfer_mm": float((to_truth[on].mean() + from_truth.mean()) / 2),
@@ -135,6 +136,12 @@ def _reach(fraction: np.ndarray) -> float:
     """How far out along its cartilage P_us reaches: the 99.5th percentile of the true
     fractions at its points (a few stray points aside); 0 where none lies on it."""
     return float(np.percentile(fraction, 99.5)) if len(fraction) else 0.0
+
+
+def _gap(fraction: np.ndarray) -> float:
+    """How much of its cartilage's sternal end P_us misses: the 0.5th percentile of the true
+    fractions at its points; 1 where none lies on it."""
+    return float(np.percentile(fraction, 0.5)) if len(fraction) else 1.0
 
 
 def run_compound(inputs: Mapping[str, Any], p: CompoundParams) -> dict[str, Any]:

@@ -201,6 +201,11 @@ def test_transition_frames_carry_pus_to_each_cartilage_end(patient, true_masks) 
     # frames classed cartilage stop where the rib comes into view
     assert plain["metrics"]["lateral_reach"] < 0.9, plain["metrics"]
     assert out["metrics"]["lateral_reach"] >= 0.97, out["metrics"]
+    # ... and where a cartilage meets the sternum
+    assert out["metrics"]["sternal_gap"] < 0.5 * plain["metrics"]["sternal_gap"], (
+        plain["metrics"],
+        out["metrics"],
+    )
     assert out["metrics"]["coverage"] >= 0.98, out["metrics"]
     assert out["diagnostics"]["transition_frames"] > 0 < out["diagnostics"]["extension_points"]
     # every added point is named by the cartilage it lies on
