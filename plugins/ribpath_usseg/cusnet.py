@@ -3,8 +3,8 @@
 Frames the classifier calls cartilage go through the cartilage fine network and, when their
 mask is anatomically implausible, the VAE snap (nearest valid shape, fused with the mask); the
 others through the mixed fine network, which marks bone and which of it is cartilage: in a frame
-classed transition (a cartilage meeting its rib) that cartilage is named, the rest of the bone
-is of unknown type.
+classed transition (a cartilage meeting a rib or the sternum) that cartilage is named, the rest
+of the bone is of unknown type.
 The classifier was trained with class-balanced cross-entropy, so its softmax answers as if
 every class were equally common; the log of the training frames' class frequencies (stored with
 its weights) is added to its logits before the argmax, the Bayes correction back to the class
@@ -106,7 +106,7 @@ class CusNet:
         self.log_prior = torch.log(prior.float()) if prior is not None else torch.zeros(1)
         self.fine = {}
         for part, outputs in (("fine_mixed", MIXED_OUTPUTS), ("fine_cartilage", 1)):
-            outputs = head_outputs(self.folder, part, outputs)  # 1: mixed weights of old
+            outputs = head_outputs(self.folder, part, outputs)  # 1: a bone-only mixed network
             self.fine[part] = FineNet(cfg, self.classifier.features, outputs)
             load_part(self.folder, part, self.fine[part])
         self.vae = MaskVAE(cfg)

@@ -43,25 +43,9 @@ from .data import (
     to_target,
 )
 from .losses import boundary_loss, dice_loss, signed_distance, vae_loss
-from .nets import (
-    CONFIGS,
-    MIXED_OUTPUTS,
-    Classifier,
-    FineNet,
-    MaskVAE,
-    NetConfig,
-    coarse_net,
-    unet,
-)
+from .nets import CONFIGS, MIXED_OUTPUTS, Classifier, FineNet, MaskVAE, NetConfig, coarse_net, unet
 from .shape import build_bank
-from .weights import (
-    SHIPPED,
-    grid_spacing,
-    load_config,
-    load_part,
-    record_config,
-    save_part,
-)
+from .weights import SHIPPED, grid_spacing, load_config, load_part, record_config, save_part
 
 Log = Callable[[dict[str, Any]], None]
 
