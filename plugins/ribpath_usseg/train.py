@@ -216,6 +216,7 @@ def train_all(
     logfile = (out / "log.jsonl").open("a" if resume else "w")
     record_path = out / "training.json"
     previous = json.loads(record_path.read_text()) if resume and record_path.is_file() else {}
+    resumed: set[str] = set()
 
     def record(row: dict[str, Any]) -> None:
         logfile.write(json.dumps(row) + "\n")
@@ -231,6 +232,7 @@ def train_all(
             held = load_part(out, name, model)
             model.eval()
             record({"part": name, "resumed": True})
+            resumed.add(name)
             missing = {k: make() for k, make in extra.items() if k not in held}
             if missing:  # weights from a run before that extra was stored
                 save_part(out, name, model, {**held, **missing})
@@ -373,7 +375,12 @@ def train_all(
 
     summary = {**previous, **summary}  # a resumed part keeps what its own run recorded
     summary["seconds"] = time.perf_counter() - started + float(previous.get("seconds", 0.0))
-    summary["schedule"] = asdict(sch)
+    # a resumed part keeps the epochs its own run gave it (and the VAE its bank size)
+    kept = {**dict.fromkeys(resumed, True), "bank": "vae" in resumed}
+    ran = previous.get("schedule") or {}
+    summary["schedule"] = {
+        k: ran[k] if kept.get(k) and k in ran else v for k, v in asdict(sch).items()
+    }
     record_path.write_text(json.dumps(summary, indent=1, default=float) + "\n")
     logfile.close()
     return summary

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -97,10 +98,12 @@ def test_tiny_training_run_learns_and_is_repeatable(unseen, tmp_path) -> None:
     assert abs(prior.sum() - 1) < 1e-3 and np.abs(prior - share).max() < 0.12, (prior, share)
     # weights from before the prior was stored gain it on --resume, their record kept
     save_file({k: v for k, v in stored.items() if not k.startswith("extra.")}, str(part))
-    train_all(frames, tmp_path / "a", "lite", seed=4, schedule=tiny, resume=True)
+    longer = replace(tiny, classifier=5)  # a resumed part keeps the schedule it ran
+    train_all(frames, tmp_path / "a", "lite", seed=4, schedule=longer, resume=True)
     assert torch.equal(load_file(str(part))["extra.class_prior"], stored["extra.class_prior"])
     again = json.loads((tmp_path / "a" / "training.json").read_text())
     assert again["classifier"] == summary["classifier"] and again["vae_bank"] == summary["vae_bank"]
+    assert again["schedule"] == summary["schedule"]
 
 
 def test_shipped_weights_segment_an_unseen_sweep(unseen) -> None:
