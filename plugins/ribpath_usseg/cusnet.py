@@ -33,8 +33,9 @@ from .weights import SHIPPED, grid_spacing, head_outputs, load_config, load_part
 
 MULTIPLE = 16  # the networks' output stride: a canvas side is a multiple of it
 
+CARTILAGE_VALUE = MASK_VALUES["cartilage"]
 VALUE_OF_CLASS = np.array(
-    [BONE_VALUE, MASK_VALUES["cartilage"], MASK_VALUES["rib"], MASK_VALUES["sternum"], BONE_VALUE],
+    [BONE_VALUE, CARTILAGE_VALUE, MASK_VALUES["rib"], MASK_VALUES["sternum"], BONE_VALUE],
     np.uint8,
 )  # indexed by CLASSES
 
@@ -164,7 +165,7 @@ class CusNet:
                 cam = self.classifier.cam(feats, cls, grid.canvas)
                 t = tick("cam", t)
                 fine = torch.zeros_like(c)
-                typed = torch.full_like(c, -1.0)  # the mixed network's cartilage logits
+                named = torch.full_like(c, -1.0)  # the mixed network's cartilage logits
                 is_cart = cls == CARTILAGE
                 routes = (("fine_cartilage", is_cart), ("fine_mixed", ~is_cart))
                 if fine_for_all:
@@ -174,11 +175,10 @@ class CusNet:
                         out = self.fine[name](torch.cat([x, cam], 1)[sel], feats[sel])
                         fine[sel] = out[:, :1]
                         if out.shape[1] > 1:
-                            typed[sel] = out[:, 1:]
+                            named[sel] = out[:, 1:]
                 t = tick("fine", t)
                 fine = grid.crop(fine)
                 binary = _up(fine, h, w)
-                named = _up(grid.crop(typed), h, w) & (cls == TRANSITION).numpy()[:, None, None]
                 if keep:
                     coarse_all[part] = _up(grid.crop(c), h, w)
                     fine_all[part] = binary
@@ -187,7 +187,11 @@ class CusNet:
                     t = tick("vae", t)
                 cls_np = cls.numpy()
                 masks[part] = binary * VALUE_OF_CLASS[cls_np][:, None, None]
-                masks[part][binary & named] = MASK_VALUES["cartilage"]
+                trans = np.flatnonzero(cls_np == TRANSITION)  # only these name cartilage
+                if len(trans):
+                    m = masks[s + trans]
+                    m[binary[trans] & _up(grid.crop(named[trans]), h, w)] = CARTILAGE_VALUE
+                    masks[s + trans] = m
                 classes_out[part] = cls_np
                 probs[part] = torch.softmax(logits, 1).numpy()
         return Segmentation(masks, classes_out, probs, coarse_all, fine_all, snapped, dict(sec))
