@@ -49,10 +49,14 @@ def branch_index(graph: Any) -> tuple[list[str], np.ndarray]:
 
 
 def label_groups(branch_names: list[str], labels: np.ndarray, names: dict[int, str]) -> np.ndarray:
-    """Branch index of every P_ct point (its label), -1 for labels the graph has no nodes on."""
+    """Branch index of every P_ct point (its label), -1 for labels the graph has no nodes on
+    and for the sternum. The sternum's points stay out of the P_ct fit as they stay out of
+    the P_us fit (``_us_groups``): where they entered one fit only, they pulled the branches'
+    medial nodes towards the sternum through the neighbourhood in G_ct but not in G_us, and
+    the transfer moved every waypoint outwards along its cartilages."""
     group = np.full(len(labels), -1)
     for v, n in names.items():
-        if n in branch_names:
+        if n in branch_names and n != STERNUM:
             group[labels == v] = branch_names.index(n)
     return group
 

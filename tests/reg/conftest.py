@@ -1,6 +1,7 @@
 """A phantom template/patient pair for the registration tests: the template's true surface,
-the part of the patient's a sweep images (85 % of each cartilage, half the points, 0.5 mm
-noise), and the coarse alignment between them."""
+the part of the patient's a sweep images (by default the sternal 85 % of each cartilage, as
+P_us without the transition frames' ends; half the points, 0.5 mm noise), and the coarse
+alignment between them."""
 
 from __future__ import annotations
 
@@ -11,14 +12,15 @@ from ribpath.registry import Registry
 from ribpath.scene import label_names, labelled_points
 
 
-def phantom_pair(sides_only: bool = False) -> dict:
-    """``sides_only``: the patient cloud names only left / right / sternum, as P_us does."""
+def phantom_pair(sides_only: bool = False, reach: float = 0.85) -> dict:
+    """``sides_only``: the patient cloud names only left / right / sternum, as P_us does;
+    ``reach``: the sternal share of each cartilage the patient cloud keeps."""
     reg = Registry(only=["ribpath_phantom", "ribpath_align"])
     template = run_source(reg, "phantom.template", {"seed": 700, "spacing_mm": 4.0})
     patient = run_source(reg, "phantom.patient", {"seed": 701, "frames": 0})
     surface = patient.get("gt_cartilage_surface").data
     rng = np.random.default_rng(0)
-    keep = (np.asarray(surface.point_data["fraction"]) < 0.85) & (
+    keep = (np.asarray(surface.point_data["fraction"]) < reach) & (
         rng.random(surface.n_points) < 0.5
     )
     pts = np.asarray(surface.points)[keep] + rng.normal(0, 0.5, (keep.sum(), 3))
