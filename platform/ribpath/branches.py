@@ -8,7 +8,8 @@ whose pairs reach at most a few millimetres: a coarse alignment (one rigid motio
 whole chest, or a sweep's side the alignment could not refit) can leave a side several
 millimetres off, enough to hand the sternal end of
 cartilage 6 (which touches 5 there, so one DBSCAN piece holds both) to cartilage 5, or even a
-whole cartilage level off, which ICP started a level up or down corrects.
+whole cartilage level off, which ICP started a level up or down corrects (the start whose
+points lie on the cartilages they name wins, where the sweep named them).
 Then each side is split into connected pieces (DBSCAN); a piece goes to the aligned template
 branch its points lie nearest to, or, when partial volume or noise fused it across two
 branches (a third or more of its points nearer another), is split between them by nearest
@@ -124,28 +125,67 @@ def _paired_share(a: np.ndarray, b: np.ndarray, max_mm: float) -> float:
     return float((near_b.mean() + near_a.mean()) / 2)
 
 
-def refine_side(points: np.ndarray, template: np.ndarray, max_mm: float) -> np.ndarray:
+# points that name their cartilage needed before their names, not nearness, judge a side's fit
+MIN_NAMED = 20
+
+
+def _agreement(points: np.ndarray, own: np.ndarray, template: dict[str, np.ndarray]) -> float:
+    """Share of ``points`` whose nearest template branch is the one they name (``own``)."""
+    names = list(template)
+    dist = np.stack([nearest_distances(points, template[n]) for n in names], axis=1)
+    return float((np.asarray(names)[dist.argmin(axis=1)] == own).mean())
+
+
+def _level(template: dict[str, np.ndarray]) -> np.ndarray:
+    """One cartilage level, as a vector: the mean step between the centroids of the template's
+    consecutive cartilages (by number), or, where it names fewer than two, a third of the
+    side's span along its second principal axis."""
+    at = {int(n[1:]): pts.mean(0) for n, pts in template.items() if n[1:].isdigit()}
+    steps = [at[k + 1] - at[k] for k in at if k + 1 in at]
+    if steps:
+        return np.mean(steps, axis=0)
+    whole = np.concatenate(list(template.values()))
+    centre, axes, _ = pca_frame(whole)
+    return axes[1] * np.ptp((whole - centre) @ axes[1]) / 3
+
+
+def refine_side(
+    points: np.ndarray,
+    template: dict[str, np.ndarray],
+    max_mm: float,
+    own: np.ndarray | None = None,
+) -> np.ndarray:
     """``points`` (one side of P_us) fitted onto ``template`` (that side of the aligned
-    template) by rigid ICP, coarse to fine, so a side the coarse alignment left turned is
-    caught and then fitted closely. The coarse alignment can also leave a side a whole
-    cartilage level off, where ICP stays: the fit is also started a level up and a level down
-    (a third of the side's cranio-caudal span, its second principal axis) and a start wins
-    when its points and the template's pair clearly better (``LEVEL_GAIN``; not tried when the
-    unshifted fit pairs so well that none could). Unmoved when either holds too few points."""
-    if len(points) < 20 or len(template) < 20:
+    template, by branch) by rigid ICP, coarse to fine, so a side the coarse alignment left
+    turned is caught and then fitted closely. The coarse alignment can also leave a side a
+    whole cartilage level off, where ICP stays: the fit is also started a level up and a level
+    down (``_level``) and a start wins
+    when it scores clearly better (``LEVEL_GAIN``; not tried when the unshifted fit scores so
+    well that none could). The score is the share of the points that lie on the branch they
+    name (``own``: each point's cartilage, where the sweep named it) when enough do, else how
+    well the points and the template pair: the template has cartilages the sweep saw in part
+    or not at all (1 and 6), so a side with its cartilages' lateral ends can pair better a
+    level off. Unmoved when either holds too few points."""
+    whole = np.concatenate(list(template.values()))
+    if len(points) < 20 or len(whole) < 20:
         return points
-    centre, axes, _ = pca_frame(template)
-    axis = axes[1]
-    level = np.ptp((template - centre) @ axis) / 3
-    best = _icp(points, template, max_mm)
-    best_share = _paired_share(best, template, max_mm)
+    named = np.isin(own, list(template)) if own is not None else np.zeros(len(points), bool)
+
+    def score(moved: np.ndarray) -> float:
+        if named.sum() >= MIN_NAMED:
+            return _agreement(moved[named], own[named], template)
+        return _paired_share(moved, whole, max_mm)
+
+    level = _level(template)
+    best = _icp(points, whole, max_mm)
+    best_score = score(best)
     for shift in (-level, level):
-        if best_share + LEVEL_GAIN >= 1.0:  # no start can pair clearly better
+        if best_score + LEVEL_GAIN >= 1.0:  # no start can score clearly better
             break
-        moved = _icp(points + shift * axis, template, max_mm)
-        share = _paired_share(moved, template, max_mm)
-        if share > best_share + LEVEL_GAIN:
-            best, best_share = moved, share
+        moved = _icp(points + shift, whole, max_mm)
+        now = score(moved)
+        if now > best_score + LEVEL_GAIN:
+            best, best_score = moved, now
     return best
 
 
@@ -168,12 +208,11 @@ def observed_branches(
         on_side = np.flatnonzero(np.isin(labels, values))
         if not mine or not len(on_side):
             continue
-        near = refine_side(
-            np.asarray(points[on_side], float), np.concatenate(list(mine.values())), p.refine_mm
-        )
+        own = np.array([names.get(v, "") for v in labels[on_side]])
+        near = refine_side(np.asarray(points[on_side], float), mine, p.refine_mm, own)
         parts = pieces(points[on_side], p.branch_eps_mm, p.min_branch_points)
         found = match(mine, parts, near, p.match_mm)
-        found = _named(found, mine, near, [names.get(v, "") for v in labels[on_side]], p.match_mm)
+        found = _named(found, mine, near, list(own), p.match_mm)
         out.update({n: on_side[i] for n, i in found.items()})
     return out
 

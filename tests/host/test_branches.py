@@ -62,3 +62,28 @@ def test_a_point_that_names_its_cartilage_goes_to_it_before_a_nearer_one(pair) -
     )
     wrong = sum(int((true[idx] != n).sum()) for n, idx in got.items())
     assert wrong == 0 and sum(len(i) for i in got.values()) > 0
+
+
+def test_a_side_a_level_off_goes_where_its_points_name_beside_cartilages_1_and_6(pair) -> None:
+    """The template shows cartilages 1 and 6 as well, which a sweep sees in part or not at
+    all: a side a whole level off then pairs as well with the template by nearness as the right
+    fit does, so the points' own names must choose the fit (a start a level away)."""
+    f, m = pair["fixed"], pair["moving"]
+    names = label_names(f)
+    true = np.array([names[v] for v in np.asarray(f.point_data["label"])])
+    labels = np.asarray(m.point_data["label"])
+    aligned = pair["initial"].apply(np.asarray(m.points))
+    template = {n: aligned[labels == v] for v, n in label_names(m).items() if n != "sternum"}
+    for side in "LR":
+        down = template[f"{side}5"].mean(0) - template[f"{side}4"].mean(0)
+        template[f"{side}6"] = template[f"{side}5"] + down
+        template[f"{side}1"] = template[f"{side}2"] - down
+    points = np.asarray(f.points).copy()
+    left = np.array([n.startswith("L") for n in true])
+    points[left] += template["L5"].mean(0) - template["L4"].mean(0)  # left side a level down
+    got = observed_branches(
+        template, points, np.asarray(f.point_data["label"]), names, PairingParams()
+    )
+    paired = sum(len(i) for i in got.values())
+    wrong = sum(int((true[idx] != n).sum()) for n, idx in got.items())
+    assert paired >= 0.95 * (true != "sternum").sum() and wrong <= 0.005 * paired, (paired, wrong)
