@@ -4,7 +4,7 @@
 
 For each simulated patient (or scene given), segments the sweep with ``usseg.ground-truth`` and
 ``usseg.cusnet`` (shipped weights unless ``--weights``), compounds with ``compounding.pnn``'s
-defaults, and again with ``transition_ends`` (the cartilage ends transition frames show), and
+defaults without ``transition_ends`` (the cartilage ends transition frames show) and with it, and
 prints Chamfer, coverage, how far out along its cartilages P_us reaches (the least share of a
 cartilage's length), how much of a cartilage's sternal end it misses (the largest share) and
 what DBSCAN removed, as a markdown table; then, per segmentation, what

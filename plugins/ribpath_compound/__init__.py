@@ -42,10 +42,10 @@ class CompoundParams(Params):
     )
     coverage_mm: float = Field(2.0, gt=0, le=10, description="truth within this of P_us counts")
     transition_ends: bool = Field(
-        False,
+        True,
         description="add the cartilage ends that frames classed transition show (cartilage "
-        "with a rib in view) to P_us: for masks that are right on those frames (annotated); "
-        "the shipped CUS-Net's are not",
+        "with a rib or the sternum in view) to P_us: the cartilage their masks name (value 1; "
+        "the shipped CUS-Net names it), so P_us reaches each cartilage's lateral end",
     )
 
 

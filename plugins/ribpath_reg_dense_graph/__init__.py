@@ -6,8 +6,9 @@ coarse alignment and fitted again to P_us (G_us); nodes correspond by constructi
 fits a point is matched only to nodes of its own branch: its label on P_ct; on P_us, the
 template branch its piece is paired with (``ribpath.branches``). The neighbourhood stays
 geodesic over the whole graph. The compounded "fake sternum" does not enter the P_us fit (it is
-a rectangle between the innermost cartilage ends, not the sternum's surface); the sternum's
-nodes follow the branches. Each node gets the rigid transform (Kabsch) that maps its
+a rectangle between the innermost cartilage ends, not the sternum's surface), nor P_ct's sternum
+the P_ct fit, so both fits treat the branches' medial ends alike; the sternum's nodes follow the
+branches. Each node gets the rigid transform (Kabsch) that maps its
 neighbourhood of G_ct onto G_us: its ``rings``-ring along the graph plus every node within
 ``local_mm`` (a chain alone leaves the roll about its branch undefined); any template point
 moves by the Gaussian-weighted blend of its nearest nodes' transforms. Nodes with fewer than

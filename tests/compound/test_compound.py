@@ -196,8 +196,8 @@ def test_pus_from_true_masks_lies_on_the_true_cartilage_surface(patient, true_ma
 
 
 def test_transition_frames_carry_pus_to_each_cartilage_end(patient, true_masks) -> None:
-    plain = run_compound(true_masks, CompoundParams())
-    out = run_compound(true_masks, CompoundParams(transition_ends=True))
+    plain = run_compound(true_masks, CompoundParams(transition_ends=False))
+    out = run_compound(true_masks, CompoundParams())  # the default takes the ends
     # frames classed cartilage stop where the rib comes into view
     assert plain["metrics"]["lateral_reach"] < 0.9, plain["metrics"]
     assert out["metrics"]["lateral_reach"] >= 0.97, out["metrics"]

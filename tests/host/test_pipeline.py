@@ -133,9 +133,9 @@ def test_default_pipeline_covers_the_chain():
     assert [s.stage for s in load_pipeline().steps] == CHAIN
 
 
-def test_the_benchmarks_transition_ends_pipeline_is_the_default_but_that_setting():
+def test_the_benchmarks_no_transition_ends_pipeline_is_the_default_but_that_setting():
     from pathlib import Path
 
-    path = Path(__file__).parents[2] / "benchmarks" / "pipelines" / "transition-ends.toml"
-    want = apply_overrides(load_pipeline(), ["compounding.transition_ends=true"])
+    path = Path(__file__).parents[2] / "benchmarks" / "pipelines" / "no-transition-ends.toml"
+    want = apply_overrides(load_pipeline(), ["compounding.transition_ends=false"])
     assert load_pipeline(path).steps == want.steps
