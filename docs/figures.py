@@ -48,7 +48,7 @@ def demo() -> None:
     import dataclasses
     import json
 
-    from ribpath.scene import Node
+    from ribpath.scene import DisplacementFieldTransform, LinearTransform, Node
     from ribpath.scene import Path as WaypointPath
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -56,7 +56,12 @@ def demo() -> None:
         subprocess.run([sys.executable, "-m", "ribpath.cli", "demo", "-o", str(out)], check=True)
         scene = Scene.load(out / "scene")
         error = json.loads((out / "scene" / "evaluation.json").read_text())["path_error_mm"]
-    back = scene.get("alignment").data.inverse()
+    align = scene.get("alignment").data  # linear, or a field where each arch was fitted apart
+    back = (
+        align.inverse()
+        if isinstance(align, LinearTransform)
+        else DisplacementFieldTransform(align.resampling_field())
+    )
     cloud = scene.get("us_points").data.copy()
     cloud.points = back.apply(np.asarray(cloud.points))
     path = WaypointPath(
