@@ -45,15 +45,22 @@ def test_a_side_off_the_alignment_is_still_paired_with_its_own_cartilages(pair) 
     assert unrefined < paired - 300, (unrefined, paired)
 
 
-def test_a_point_that_names_its_cartilage_goes_to_it_before_a_nearer_one(pair) -> None:
-    """A side shifted a whole cartilage level: nearness pairs it with the wrong branches, but
-    points whose sweep named their level are paired with their own."""
+def _named(pair: dict) -> tuple:
+    """The patient cloud, its label names, each point's true cartilage, and the aligned
+    template by branch."""
     f, m = pair["fixed"], pair["moving"]
     names = label_names(f)
     true = np.array([names[v] for v in np.asarray(f.point_data["label"])])
     labels = np.asarray(m.point_data["label"])
     aligned = pair["initial"].apply(np.asarray(m.points))
     template = {n: aligned[labels == v] for v, n in label_names(m).items() if n != "sternum"}
+    return f, names, true, template
+
+
+def test_a_point_that_names_its_cartilage_goes_to_it_before_a_nearer_one(pair) -> None:
+    """A side shifted a whole cartilage level: nearness pairs it with the wrong branches, but
+    points whose sweep named their level are paired with their own."""
+    f, names, true, template = _named(pair)
     points = np.asarray(f.points).copy()
     right = np.array([n.startswith("R") for n in true])
     points[right] += template["R3"].mean(0) - template["R4"].mean(0)  # right side a level up
@@ -68,12 +75,7 @@ def test_a_side_a_level_off_goes_where_its_points_name_beside_cartilages_1_and_6
     """The template shows cartilages 1 and 6 as well, which a sweep sees in part or not at
     all: a side a whole level off then pairs as well with the template by nearness as the right
     fit does, so the points' own names must choose the fit (a start a level away)."""
-    f, m = pair["fixed"], pair["moving"]
-    names = label_names(f)
-    true = np.array([names[v] for v in np.asarray(f.point_data["label"])])
-    labels = np.asarray(m.point_data["label"])
-    aligned = pair["initial"].apply(np.asarray(m.points))
-    template = {n: aligned[labels == v] for v, n in label_names(m).items() if n != "sternum"}
+    f, names, true, template = _named(pair)
     for side in "LR":
         down = template[f"{side}5"].mean(0) - template[f"{side}4"].mean(0)
         template[f"{side}6"] = template[f"{side}5"] + down
