@@ -125,7 +125,7 @@ def _paired_share(a: np.ndarray, b: np.ndarray, max_mm: float) -> float:
     return float((near_b.mean() + near_a.mean()) / 2)
 
 
-# points that name their cartilage needed before their names, not nearness, judge a side's fit
+# a side's fit is judged by its points' names, not by nearness, when this many name their cartilage
 MIN_NAMED = 20
 
 
@@ -159,13 +159,12 @@ def refine_side(
     template, by branch) by rigid ICP, coarse to fine, so a side the coarse alignment left
     turned is caught and then fitted closely. The coarse alignment can also leave a side a
     whole cartilage level off, where ICP stays: the fit is also started a level up and a level
-    down (``_level``) and a start wins
-    when it scores clearly better (``LEVEL_GAIN``; not tried when the unshifted fit scores so
-    well that none could). The score is the share of the points that lie on the branch they
-    name (``own``: each point's cartilage, where the sweep named it) when enough do, else how
-    well the points and the template pair: the template has cartilages the sweep saw in part
-    or not at all (1 and 6), so a side with its cartilages' lateral ends can pair better a
-    level off. Unmoved when either holds too few points."""
+    down (``_level``) and a start wins when it scores clearly better (``LEVEL_GAIN``; not tried
+    when the unshifted fit scores so well that none could). The score is the share of the
+    points that lie on the branch they name (``own``: each point's cartilage, where the sweep
+    named it) when enough do, else how well the points and the template pair: the template has
+    cartilages the sweep saw in part or not at all (1 and 6), so a side with its cartilages'
+    lateral ends can pair better a level off. Unmoved when either holds too few points."""
     whole = np.concatenate(list(template.values()))
     if len(points) < 20 or len(whole) < 20:
         return points
