@@ -130,12 +130,15 @@ def register(
         lr_start=max(p.us_lr_start, p.lr_end),
     )
     us_group = _us_groups(branch_names, initial.apply(moving), labels, names, fixed_poly, p)
-    g_us = fit_som(start, graph.geodesic_mm, fixed, sch_us, rng, (node_group, us_group))
     sup = np.zeros(len(start), int)
     for g in np.unique(node_group):
         on = node_group == g
         sup[on] = support(start[on], fixed[us_group == g], p.support_mm)
     ok = sup >= p.min_support
+    # nodes no P_us point supports are no best-matching unit of the P_us fit: where the sweep
+    # stopped short of a cartilage's end they would crowd into the part it saw
+    fit_group = np.where(ok, node_group, -1)
+    g_us = fit_som(start, graph.geodesic_mm, fixed, sch_us, rng, (fit_group, us_group))
     tree = cKDTree(start)
     hoods = [_hood(i, graph, tree, start, ok, p) for i in range(len(start))]
     mats = np.stack([kabsch(start[h], g_us[h]) for h in hoods])

@@ -50,6 +50,23 @@ def test_dense_graph_beats_the_alignment_where_the_sweep_reached_the_ends(whole)
     assert after < 0.55 * before and after < 2.0, (before, after)
 
 
+@pytest.fixture(scope="module")
+def sternal_half():
+    """A sweep that saw only the sternal 45 % of each cartilage."""
+    return phantom_pair(sides_only=False, reach=0.45)
+
+
+def test_a_sweep_of_the_sternal_half_does_not_squeeze_the_template_into_it(sternal_half) -> None:
+    """Nodes that no P_us point supports are no best-matching unit of the P_us fit: when they
+    were, G_us's nodes crowded into the part the sweep saw while G_ct's spread over the whole
+    of each cartilage, and the waypoints were pulled medially (2.35 times the alignment's
+    error here, against 1.76: nodes within ``support_mm`` of the seen part still crowd)."""
+    before = _error(sternal_half["initial"], sternal_half)
+    out = run_dense_graph(sternal_half, DenseGraphParams(seed=3))
+    after = _error(out["transform"], sternal_half)
+    assert after < 2.0 * before, (before, after)
+
+
 def test_dense_graph_beats_the_alignment_and_is_deterministic(pair) -> None:
     """With the lateral 15 % of each cartilage unseen, less so."""
     p = DenseGraphParams(seed=3)
