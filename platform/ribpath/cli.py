@@ -330,5 +330,21 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
+def run() -> NoReturn:
+    """The ``ribpath`` command: ``main``, then exit with its code.
+
+    After an interrupt (130) the process ends at once: the run has unwound and cleaned up by
+    then. An interrupt that passed through Python code a C extension runs itself (PyRun_*)
+    leaves CPython's "unhandled interrupt" flag set however it was handled, and a normal exit
+    would then end the process by its own SIGINT (-2) instead of 130; nor are idle worker
+    threads of a thread pool waited for."""
+    code = main()
+    if code == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
