@@ -13,8 +13,12 @@ neighbourhood of G_ct onto G_us: its ``rings``-ring along the graph plus every n
 ``local_mm`` (a chain alone leaves the roll about its branch undefined); any template point
 moves by the Gaussian-weighted blend of its nearest nodes' transforms. Nodes with fewer than
 ``min_support`` P_us points of their branch within ``support_mm`` of where the alignment put
-them are unsupported: reported with their branches, and left out of their neighbours' local
-fits (they follow the supported nodes around them).
+them are unsupported: reported with their branches, no best-matching unit of the P_us fit, and
+left out of their neighbours' local fits (they follow the supported nodes around them). Where
+P_us covers a branch much shorter than the aligned template (``open_end_share``: a sweep that
+stopped short of the lateral end), that end is open: G_ct is fitted again to the template
+branch cut as long from its medial end as the sweep saw it, and the nodes past the cut are
+unsupported, so both maps end alike where the sweep ended.
 
 This module declares the methods; their code loads from ``method.py`` when one runs.
 """
@@ -68,6 +72,13 @@ class DenseGraphParams(PairingParams):
     min_support: int = Field(5, ge=0, le=10_000, description="P_us points a node needs")
     support_mm: float = Field(
         10.0, gt=0, le=100, description="P_us points this near a node's aligned place support it"
+    )
+    open_end_share: float = Field(
+        0.25,
+        gt=0,
+        le=1,
+        description="a branch's lateral end is open (the sweep stopped short) where P_us misses "
+        "this share of the aligned template branch's length",
     )
     grid_mm: float = Field(4.0, gt=0.2, le=20, description="spacing of the stored field (mm)")
 

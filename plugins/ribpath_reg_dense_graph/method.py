@@ -107,6 +107,56 @@ def _hood(
         radius += 5.0
 
 
+def _arc(chain: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Arc length (mm) along a branch's ordered nodes ``chain`` of each point's projection: the
+    arc at its nearest node plus its offset along the chain's tangent there (so points past
+    an end lie beyond its arc range)."""
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(chain, axis=0), axis=1))])
+    tangent = np.gradient(chain, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    k = cKDTree(chain).query(points)[1]
+    return arc[k] + np.einsum("ij,ij->i", points - chain[k], tangent[k])
+
+
+def _seen(
+    graph: Any,
+    node_group: np.ndarray,
+    start: np.ndarray,
+    ok: np.ndarray,
+    aligned: np.ndarray,
+    ct_group: np.ndarray,
+    fixed: np.ndarray,
+    us_group: np.ndarray,
+    p: DenseGraphParams,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which nodes and which P_ct points lie on the part of each branch the sweep saw. A
+    branch's lateral end is open where P_us covers less than ``1 - open_end_share`` of the
+    aligned template branch's length (a sweep that stopped short; a patient's shorter
+    cartilage or the alignment's slide along it changes the length by less): the template
+    branch is then cut as long from its medial end (the one joined to the sternum) as P_us
+    is, and the nodes and P_ct points past the cut are out of both fits. Branches without a
+    sternum to tell their medial end keep every point."""
+    ok, seen = ok.copy(), np.ones(len(aligned), bool)
+    joined = set(graph.edges[np.isin(graph.branch[graph.edges], [STERNUM]).any(1)].ravel())
+    for g in np.unique(node_group):
+        nodes = np.flatnonzero((node_group == g) & (graph.branch != STERNUM))
+        ct, us = np.flatnonzero(ct_group == g), fixed[us_group == g]
+        if len(nodes) < 2 or not len(ct) or len(us) < p.min_support:
+            continue
+        medial = [end in joined for end in (nodes[0], nodes[-1])]
+        if medial.count(True) != 1:
+            continue
+        chain = start[nodes] if medial[0] else start[nodes[::-1]]  # from the medial end out
+        s_ct, s_node = _arc(chain, aligned[ct]), _arc(chain, start[nodes])
+        lo, hi = np.percentile(s_ct, [1, 99])
+        us_lo, us_hi = np.percentile(_arc(chain, us), [1, 99])
+        if us_hi - us_lo < (1 - p.open_end_share) * (hi - lo):
+            cut = lo + (us_hi - us_lo)
+            seen[ct] = s_ct <= cut
+            ok[nodes] &= s_node <= cut
+    return ok, seen
+
+
 def register(
     moving: np.ndarray,
     labels: np.ndarray,
@@ -129,15 +179,22 @@ def register(
         sigma_start_mm=max(p.us_sigma_start_mm, p.sigma_end_mm),
         lr_start=max(p.us_lr_start, p.lr_end),
     )
-    us_group = _us_groups(branch_names, initial.apply(moving), labels, names, fixed_poly, p)
+    aligned = initial.apply(moving)
+    us_group = _us_groups(branch_names, aligned, labels, names, fixed_poly, p)
     sup = np.zeros(len(start), int)
     for g in np.unique(node_group):
         on = node_group == g
         sup[on] = support(start[on], fixed[us_group == g], p.support_mm)
     ok = sup >= p.min_support
+    ok, ct_seen = _seen(graph, node_group, start, ok, aligned, ct_group, fixed, us_group, p)
     # nodes no P_us point supports are no best-matching unit of the P_us fit: where the sweep
     # stopped short of a cartilage's end they would crowd into the part it saw
     fit_group = np.where(ok, node_group, -1)
+    if not ct_seen[ct_group >= 0].all():  # G_ct again on what the sweep saw: both maps end alike
+        seen_group = np.where(ct_seen, ct_group, -1)
+        g_seen = fit_som(graph.nodes, graph.geodesic_mm, moving, sch, rng, (fit_group, seen_group))
+        g_ct = np.where(ok[:, None], g_seen, g_ct)
+        start = initial.apply(g_ct)
     g_us = fit_som(start, graph.geodesic_mm, fixed, sch_us, rng, (fit_group, us_group))
     tree = cKDTree(start)
     hoods = [_hood(i, graph, tree, start, ok, p) for i in range(len(start))]

@@ -57,14 +57,26 @@ def sternal_half():
 
 
 def test_a_sweep_of_the_sternal_half_does_not_squeeze_the_template_into_it(sternal_half) -> None:
-    """Nodes that no P_us point supports are no best-matching unit of the P_us fit: when they
-    were, G_us's nodes crowded into the part the sweep saw while G_ct's spread over the whole
-    of each cartilage, and the waypoints were pulled medially (2.35 times the alignment's
-    error here, against 1.76: nodes within ``support_mm`` of the seen part still crowd)."""
+    """A sweep that stopped short of the cartilages' lateral ends leaves those ends open: the
+    template's branches are cut as long as the sweep saw them, and both maps end alike there.
+    The dense graph then does no worse than the alignment here (0.93 times its error); with
+    the whole template in the P_ct fit, G_us crowded into the part the sweep saw while G_ct
+    spread over each whole cartilage, and the waypoints were pulled medially (1.76 times,
+    and 2.35 times while unsupported nodes were still best-matching units of the P_us fit)."""
     before = _error(sternal_half["initial"], sternal_half)
     out = run_dense_graph(sternal_half, DenseGraphParams(seed=3))
     after = _error(out["transform"], sternal_half)
-    assert after < 2.0 * before, (before, after)
+    assert after < before, (before, after)
+
+
+def test_a_whole_sweep_leaves_no_end_open(pair) -> None:
+    """A sweep that reached the cartilages' ends (here all but the lateral 15 %) cuts nothing:
+    the nodes left out of the P_us fit are the sternum's and the few that no P_us point
+    supports, as before the open ends."""
+    d = run_dense_graph(pair, DenseGraphParams(seed=3))["diagnostics"]
+    branch = np.array(d["node_branch"])
+    out = set(d["unsupported_nodes"]) - set(np.flatnonzero(branch == "sternum"))
+    assert len(out) <= 0.05 * (branch != "sternum").sum(), sorted(out)
 
 
 def test_dense_graph_beats_the_alignment_and_is_deterministic(pair) -> None:
