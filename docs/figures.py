@@ -316,7 +316,8 @@ def compounding() -> None:
 
 
 def dense_graph() -> None:
-    """The template graph on P_ct and the patient graph on P_us, corresponding nodes joined."""
+    """The template graph on P_ct and the patient graph on P_us, corresponding nodes joined:
+    a sweep that saw 85 % of each cartilage, and one that saw its sternal 45 % (open ends)."""
     import numpy as np
 
     from ribpath.pipeline import run_source
@@ -330,30 +331,33 @@ def dense_graph() -> None:
     template = run_source(reg, "phantom.template", {"seed": 700, "spacing_mm": 4.0})
     patient = run_source(reg, "phantom.patient", {"seed": 701, "frames": 0})
     surface = patient.get("gt_cartilage_surface").data
-    keep = np.asarray(surface.point_data["fraction"]) < 0.85
-    fixed = labelled_points(
-        np.asarray(surface.points)[keep],
-        np.asarray(surface.point_data["label"])[keep],
-        label_names(surface),
-    )
+    labels, names = np.asarray(surface.point_data["label"]), label_names(surface)
+    sternum = np.isin(labels, [v for v, n in names.items() if n == "sternum"])
+    fraction = np.asarray(surface.point_data["fraction"])
     moving = template.get("gt_cartilage_surface").data
     align = reg.method("alignment.sternum-pca")
-    initial, _ = reg.run_method(
-        align, {"moving": moving, "fixed": fixed}, reg.make_params(align, {}, "f"), "f"
-    )
-    out = run_dense_graph(
-        {"moving": moving, "fixed": fixed, "initial": initial["transform"]}, DenseGraphParams()
-    )
-    d = out["diagnostics"]
-    png = graphs_png(
-        initial["transform"].apply(np.asarray(moving.points)),
-        np.asarray(fixed.points),
-        initial["transform"].apply(np.array(d["g_ct"])),
-        np.array(d["g_us"]),
-        np.array(d["graph_edges"]),
-        d["unsupported_nodes"],
-    )
-    (HERE / "images" / "dense-graph.png").write_bytes(png)
+    for name, keep in (
+        ("dense-graph.png", fraction < 0.85),
+        ("dense-graph-open-ends.png", sternum | (fraction < 0.45)),
+    ):
+        fixed = labelled_points(np.asarray(surface.points)[keep], labels[keep], names)
+        initial, _ = reg.run_method(
+            align, {"moving": moving, "fixed": fixed}, reg.make_params(align, {}, "f"), "f"
+        )
+        out = run_dense_graph(
+            {"moving": moving, "fixed": fixed, "initial": initial["transform"]},
+            DenseGraphParams(),
+        )
+        d = out["diagnostics"]
+        png = graphs_png(
+            initial["transform"].apply(np.asarray(moving.points)),
+            np.asarray(fixed.points),
+            initial["transform"].apply(np.array(d["g_ct"])),
+            np.array(d["g_us"]),
+            np.array(d["graph_edges"]),
+            d["unsupported_nodes"],
+        )
+        (HERE / "images" / name).write_bytes(png)
 
 
 def ct_real() -> None:
