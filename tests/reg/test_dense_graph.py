@@ -69,10 +69,10 @@ def test_a_sweep_of_the_sternal_half_does_not_squeeze_the_template_into_it(stern
     assert after < before, (before, after)
 
 
-def test_a_whole_sweep_leaves_no_end_open(pair) -> None:
-    """A sweep that reached the cartilages' ends (here all but the lateral 15 %) cuts nothing:
-    the nodes left out of the P_us fit are the sternum's and the few that no P_us point
-    supports, as before the open ends."""
+def test_a_sweep_short_of_only_the_tips_leaves_almost_every_node_in(pair) -> None:
+    """A sweep that missed only the lateral 15 % of each cartilage is no stopped sweep: at most
+    the tip of the longest cartilage is cut, and the nodes left out of the P_us fit are the
+    sternum's and a few others."""
     d = run_dense_graph(pair, DenseGraphParams(seed=3))["diagnostics"]
     branch = np.array(d["node_branch"])
     out = set(d["unsupported_nodes"]) - set(np.flatnonzero(branch == "sternum"))
