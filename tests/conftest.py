@@ -34,6 +34,22 @@ def rotation(ax: float, ay: float, az: float) -> np.ndarray:
     return rz @ ry @ rx
 
 
+def phantom_truth(seed: int) -> Scene:
+    """Phantom template ``seed``'s ground truth as ``phantom.template`` makes it (the true
+    cartilage surface and the 18 waypoints, in the body frame) without its CT: the tests of
+    registration and planning never read the CT, which takes most of a template's time."""
+    from ribpath_phantom.method import make_anatomy
+    from ribpath_phantom.truth import cartilage_surface, waypoints
+
+    anatomy, pose = make_anatomy(seed), np.eye(4)
+    return Scene(
+        [
+            Node("gt_cartilage_surface", "points", cartilage_surface(anatomy, pose), "template"),
+            Node("gt_waypoints", "path", waypoints(anatomy, pose), "template"),
+        ]
+    )
+
+
 def make_sweep(n: int = 5, seed: int = 0) -> Sweep:
     rng = np.random.default_rng(seed)
     poses = np.tile(np.eye(4), (n, 1, 1))

@@ -13,7 +13,7 @@ from ribpath import toolkit_log
 from ribpath.errors import RibpathError, SceneError
 from ribpath.plus import PLUS_SUFFIXES, is_plus_file, read_recording
 from ribpath.scene import LinearTransform, Node, Scene
-from ribpath.scene.storage import check_geometry, check_nifti_complete, validate
+from ribpath.scene.storage import check_geometry, check_nifti_complete, label_values, validate
 
 CT_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
 
@@ -121,7 +121,7 @@ def read_labelmap(path: str | FsPath) -> tuple[sitk.Image, dict[int, str]]:
     if "float" in img.GetPixelIDTypeAsString():
         raise SceneError(f"{p}: a label map must have an integer pixel type")
     img = sitk.Cast(img, sitk.sitkUInt16)
-    values = np.unique(sitk.GetArrayViewFromImage(img))
+    values = label_values(sitk.GetArrayViewFromImage(img))
     table = _caret_table(p) if p.name.lower().endswith((".nii", ".nii.gz")) else {}
     names = {int(v): table.get(int(v), f"label_{int(v)}") for v in values if v}
     return img, names

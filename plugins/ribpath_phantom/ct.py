@@ -40,15 +40,17 @@ def _paint_tubes(
     h = float(np.mean(step))
     flat_labels, flat_hu = labels.reshape(-1), hu.reshape(-1)
     for tube in anatomy.paint_order():
-        boxes = []
-        for lower, upper in zip(*tube.chunk_boxes, strict=True):
-            i0 = np.clip(np.floor((lower - lo) / step).astype(int), 0, shape[::-1] - 1)
-            i1 = np.clip(np.ceil((upper - lo) / step).astype(int) + 1, 0, shape[::-1])
-            ii = np.ix_(np.arange(i0[2], i1[2]), np.arange(i0[1], i1[1]), np.arange(i0[0], i1[0]))
-            boxes.append(np.ravel_multi_index(ii, labels.shape).reshape(-1))
-        if not boxes:
+        lower, upper = tube.chunk_boxes
+        if not len(lower):
             continue
-        index = np.unique(np.concatenate(boxes))
+        i0 = np.clip(np.floor((lower - lo) / step).astype(int), 0, shape[::-1] - 1)[:, ::-1]
+        i1 = np.clip(np.ceil((upper - lo) / step).astype(int) + 1, 0, shape[::-1])[:, ::-1]
+        b0, b1 = i0.min(0), i1.max(0)  # z, y, x: the block that holds every box
+        inside = np.zeros(np.maximum(b1 - b0, 0), bool)
+        for a, c in zip(i0 - b0, i1 - b0, strict=True):
+            inside[a[0] : c[0], a[1] : c[1], a[2] : c[2]] = True
+        # the voxels of the tube's boxes, each once, in the volume's order
+        index = np.ravel_multi_index(tuple(np.nonzero(inside) + b0[:, None]), labels.shape)
         kz, ky, kx = np.unravel_index(index, labels.shape)
         pts = np.stack([axes[0][kx], axes[1][ky], axes[2][kz]], -1)
         e, _, _ = tube.locate(pts)

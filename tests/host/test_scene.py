@@ -13,6 +13,7 @@ import vtk
 from ribpath.scene import (
     DisplacementFieldTransform,
     LinearTransform,
+    Node,
     Scene,
     nearest_rigid,
     same_data,
@@ -118,6 +119,30 @@ def test_displacement_field_interpolates_a_smooth_warp():
     t = DisplacementFieldTransform.from_function(fn, [-60] * 3, [60] * 3, 5.0)
     pts = np.random.default_rng(1).uniform(-50, 50, size=(100, 3))
     assert np.abs(t.apply(pts) - fn(pts)).max() < 1e-9  # linear warp: exact
+
+
+def test_a_field_file_of_a_turned_map_reads_back_in_itk_bounded_everywhere(tmp_path):
+    """A registration's map carries the template (body frame) into the robot frame, here a
+    turn of 120 degrees. ITK reads the written field as the inverse map: at the moved points
+    it gives the template points back, and where the box maps onto nothing it holds a bounded
+    value, not the steps of an inverse search that drifted off (billions of mm before)."""
+    from tests.conftest import rotation
+
+    turn, shift = rotation(90, 0, 90), np.array([300.0, -200.0, 100.0])
+
+    def fn(p):
+        return (p + 2.0 * np.sin(p / 25.0)) @ turn.T + shift
+
+    field = DisplacementFieldTransform.from_function(fn, [-80, -40, -60], [80, 40, 60], 4.0)
+    Scene([Node("transform", "transform", field, "none")]).save(tmp_path / "s")
+    img = sitk.ReadImage(str(tmp_path / "s" / "transform.nii.gz"))
+    disp = np.linalg.norm(sitk.GetArrayFromImage(img), axis=-1)
+    reach = np.linalg.norm(shift) + np.linalg.norm([160, 80, 120])  # the box's span and shift
+    assert disp.max() < reach, disp.max()
+    itk = sitk.DisplacementFieldTransform(sitk.Cast(img, sitk.sitkVectorFloat64))
+    points = np.random.default_rng(4).uniform([-60, -25, -45], [60, 25, 45], (200, 3))
+    back = np.array([itk.TransformPoint(p.tolist()) for p in field.apply(points)])
+    assert np.abs(back - points).max() < 0.3
 
 
 def test_a_rigid_method_starts_from_the_rigid_motion_nearest_a_field():

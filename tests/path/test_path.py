@@ -15,6 +15,7 @@ from ribpath.registry import Registry
 from ribpath.scene import LinearTransform, Path, label_names, labelled_points
 from ribpath_path.params import TransferParams
 from ribpath_path.transfer import UNSAFE
+from tests.conftest import phantom_truth
 
 SEED = 7
 
@@ -28,7 +29,7 @@ def registry() -> Registry:
 def subject(registry):
     """One subject as template (body frame) and as patient (robot frame): the same anatomy,
     so the true template -> patient map is the patient's pose."""
-    template = run_source(registry, "phantom.template", {"seed": SEED, "spacing_mm": 4.0})
+    template = phantom_truth(SEED)
     patient = run_source(registry, "phantom.patient", {"seed": SEED, "frames": 0})
     return template, patient, LinearTransform(np.array(patient.get("gt_anatomy").data["pose"]))
 

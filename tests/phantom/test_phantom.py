@@ -15,6 +15,7 @@ from ribpath.scene import label_names
 from ribpath_phantom.anatomy import RIBS, SIDES
 from ribpath_phantom.method import make_anatomy
 from ribpath_phantom.truth import cartilage_surface, tube_grid, waypoints
+from tests.conftest import phantom_truth
 
 TISSUE_HU = {  # literature ranges the medians must fall in
     "lung": (-850, -700),
@@ -33,6 +34,19 @@ def registry() -> Registry:
 @pytest.fixture(scope="module")
 def template(registry):
     return run_source(registry, "phantom.template", {"seed": 11, "spacing_mm": 2.0})
+
+
+def test_the_tests_truth_without_a_ct_is_the_templates_own(template):
+    """``tests.conftest.phantom_truth``, which the registration and planning tests take for a
+    template, holds the same surface and waypoints as the template the method makes."""
+    truth = phantom_truth(11)
+    ours, theirs = (s.get("gt_cartilage_surface").data for s in (truth, template))
+    assert np.array_equal(ours.points, theirs.points)
+    assert np.array_equal(ours.point_data["label"], theirs.point_data["label"])
+    assert label_names(ours) == label_names(theirs)
+    a, b = (s.get("gt_waypoints").data for s in (truth, template))
+    assert [w.id for w in a.waypoints] == [w.id for w in b.waypoints]
+    assert np.array_equal(a.positions, b.positions)
 
 
 def _arrays(scene):

@@ -10,13 +10,14 @@ import numpy as np
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
 from ribpath.scene import label_names, labelled_points
+from tests.conftest import phantom_truth
 
 
 def phantom_pair(sides_only: bool = False, reach: float = 0.85) -> dict:
     """``sides_only``: the patient cloud names only left / right / sternum, as P_us does;
     ``reach``: the sternal share of each cartilage the patient cloud keeps."""
     reg = Registry(only=["ribpath_phantom", "ribpath_align"])
-    template = run_source(reg, "phantom.template", {"seed": 700, "spacing_mm": 4.0})
+    template = phantom_truth(700)
     patient = run_source(reg, "phantom.patient", {"seed": 701, "frames": 0})
     surface = patient.get("gt_cartilage_surface").data
     rng = np.random.default_rng(0)

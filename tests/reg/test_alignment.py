@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import pyvista as pv
@@ -9,7 +11,8 @@ import pyvista as pv
 from ribpath.errors import MethodError
 from ribpath.pipeline import run_source
 from ribpath.registry import Registry
-from ribpath.scene import label_names, labelled_points
+from ribpath.scene import Scene, label_names, labelled_points
+from tests.conftest import phantom_truth
 
 
 @pytest.fixture(scope="module")
@@ -25,17 +28,22 @@ def _align(registry, moving, fixed):
     return out
 
 
+@functools.cache
+def _patients() -> list[Scene]:
+    """Six phantom patients at any yaw (their true surfaces and waypoints; made once)."""
+    registry = Registry(only={"ribpath_phantom"})
+    values = {"frames": 0, "yaw_deg": 180.0}
+    return [run_source(registry, "phantom.patient", {"seed": s, **values}) for s in range(41, 47)]
+
+
 def _errors(registry, observed) -> list[float]:
     """Mean waypoint error after alignment of one template onto six patients at any yaw, each
     seen as ``observed(true cartilage surface)``."""
-    template = run_source(registry, "phantom.template", {"seed": 40, "spacing_mm": 4.0})
+    template = phantom_truth(40)
     moving = template.get("gt_cartilage_surface").data
     wp_t = template.get("gt_waypoints").data.positions
     errors = []
-    for seed in range(41, 47):
-        patient = run_source(
-            registry, "phantom.patient", {"seed": seed, "frames": 0, "yaw_deg": 180.0}
-        )
+    for patient in _patients():
         out = _align(registry, moving, observed(patient.get("gt_cartilage_surface").data))
         wp_p = patient.get("gt_waypoints").data.positions
         errors.append(np.linalg.norm(out["transform"].apply(wp_t) - wp_p, axis=1).mean())
@@ -151,7 +159,7 @@ def test_an_arch_that_sits_apart_from_the_other_is_fitted_on_its_own(registry, s
     arches, the alignment per arch does, the sternum between them included."""
     from tests.conftest import rotation
 
-    template = run_source(registry, "phantom.template", {"seed": 40, "spacing_mm": 4.0})
+    template = phantom_truth(40)
     surface = template.get("gt_cartilage_surface").data
     pts = np.asarray(surface.points, float)
     names = label_names(surface)
@@ -180,7 +188,7 @@ def test_a_side_the_sweep_saw_no_cartilage_on_keeps_the_whole_chest_fit(registry
     """A sweep whose left side holds only stray points (no cartilage there: a real sweep
     of a spine phantom has such a side) must not pull that side's own fit after a few chance
     pairs: the left side keeps the whole-chest fit, the right side is still refitted."""
-    template = run_source(registry, "phantom.template", {"seed": 40, "spacing_mm": 4.0})
+    template = phantom_truth(40)
     surface = template.get("gt_cartilage_surface").data
     pts = np.asarray(surface.points, float)
     names = label_names(surface)

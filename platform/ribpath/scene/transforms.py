@@ -15,6 +15,7 @@ from ribpath.errors import DataError
 from ribpath.geometry import kabsch
 
 MAX_FIELD_NODES = 2_000_000  # a sampled field holds at most this many grid nodes (~50 MB)
+INVERSE_STEPS, INVERSE_TOL_MM = 100, 1e-3  # the inverse map of a field file: steps, residual
 
 
 @runtime_checkable
@@ -162,7 +163,12 @@ class DisplacementFieldTransform:
 
         x is found by a fixed-point iteration preconditioned with the map's best affine fit,
         x <- x - A^-1 (f(x) - y), which converges in a few steps for the near-affine maps a
-        registration gives."""
+        registration gives, each point until it is within ``INVERSE_TOL_MM``; each keeps the
+        x that came nearest. A grid point the box does not map onto (the box's image is not a
+        box) has no such x: there the iteration drifts off (outside the box the field holds its
+        edge value, which a large rotation turns into a growing step) and is stopped, and the
+        point keeps the nearest x it had, the affine fit's inverse where it drifted from the
+        start, so that the file holds a bounded field everywhere."""
         spacing = np.array(self.field.GetSpacing())
         size = np.array(self.field.GetSize())
         origin = np.array(self.field.GetOrigin())
@@ -182,12 +188,20 @@ class DisplacementFieldTransform:
         zz, yy, xx = np.meshgrid(*(np.arange(n) for n in n_out[::-1]), indexing="ij")
         y = lo + np.stack([xx, yy, zz], axis=-1).reshape(-1, 3) * step
         x = (y - b) @ a_inv.T
-        for _ in range(50):
-            r = self.apply(x) - y
-            if np.abs(r).max() < 1e-3:
+        best = x.copy()
+        err = np.full(len(y), np.inf)
+        active = np.arange(len(y))
+        for _ in range(INVERSE_STEPS):
+            r = self.apply(x[active]) - y[active]
+            e = np.abs(r).max(axis=1)
+            nearer = e < err[active]
+            best[active[nearer]], err[active[nearer]] = x[active[nearer]], e[nearer]
+            go = (e >= INVERSE_TOL_MM) & (e < 10 * err[active])  # neither there nor drifting off
+            active, r = active[go], r[go]
+            if not len(active):
                 break
-            x -= r @ a_inv.T
-        img = sitk.GetImageFromArray((x - y).reshape(*n_out[::-1], 3), isVector=True)
+            x[active] -= r @ a_inv.T
+        img = sitk.GetImageFromArray((best - y).reshape(*n_out[::-1], 3), isVector=True)
         img.SetOrigin(lo.tolist())
         img.SetSpacing([step] * 3)
         return img
