@@ -77,7 +77,7 @@ def _validate_image(img: Any, meta: dict[str, Any]) -> None:
 def label_values(array: np.ndarray) -> np.ndarray:
     """The distinct values of an integer array, sorted, as ``np.unique`` gives them. An 8- or
     16-bit unsigned array (every labelmap ribpath writes or reads) is counted in chunks by
-    ``np.bincount``, about 2.6 times as fast on a 1 mm CT's labelmap, in bounded memory."""
+    ``np.bincount`` (one pass, no sort) in bounded memory."""
     flat = np.asarray(array).reshape(-1)
     if flat.dtype not in (np.uint8, np.uint16):
         return np.unique(flat)
