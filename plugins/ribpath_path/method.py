@@ -86,6 +86,7 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
     fits = [w.attrs["fit_rms_mm"] for w in path.waypoints if w.attrs["fit_rms_mm"] is not None]
     shifts = [np.linalg.norm(w.attrs["shift_mm"]) for w in path.waypoints if "shift_mm" in w.attrs]
     slides = [w.attrs["slide_mm"] for w in path.waypoints if "slide_mm" in w.attrs]
+    searches = [abs(w.attrs["search_mm"]) for w in path.waypoints if "search_mm" in w.attrs]
     diagnostics: dict[str, Any] = {"flags": flags, "unsafe_ids": unsafe}
     if patient is not None:
         diagnostics["residual_mm"] = _residuals(moved, patient, fixed_labels, fixed_names)
@@ -99,6 +100,8 @@ def run_transfer(inputs: Mapping[str, Any], p: TransferParams) -> dict[str, Any]
             "refine_mean_mm": float(np.mean(shifts)) if shifts else 0.0,
             "slid": len(slides),
             "slide_mean_mm": float(np.mean(slides)) if slides else 0.0,
+            "searched": len(searches),
+            "search_mean_mm": float(np.mean(searches)) if searches else 0.0,
         },
         "diagnostics": diagnostics,
     }

@@ -76,6 +76,14 @@ class TransferParams(ProbeParams):
         description="move a waypoint out along its space, by at most this, where the sweep "
         "shows a bounding cartilage reaching farther than the registered one (0: never)",
     )
+    search_mm: float = Field(
+        1.5,
+        ge=0,
+        le=20,
+        description="where the patient's cloud shows the probe off its window, move the "
+        "waypoint along its space, by at most this, to the nearest place it shows one "
+        "(0: never)",
+    )
     start_margin_mm: float = Field(
         1.0,
         ge=0,

@@ -8,8 +8,9 @@ points. The waypoint is then moved across its space and in depth to where the pa
 shows its two bounding cartilages (a translation fit of each, never along the space, which a
 sweep's fronts of the cartilages cannot tell). Along the space it moves out only where the
 sweep shows a bounding cartilage reaching farther than the registration put its end, by the
-waypoint's share of the registered length. Each waypoint is checked against the patient's
-cloud: both bounding
+waypoint's share of the registered length. Where the patient's cloud shows the probe off
+its window there, the waypoint moves along its space, by little, to the nearest place that
+cloud shows one. Each waypoint is checked against the patient's cloud: both bounding
 cartilages must be observed near it (support), by the patient's points of the same level where
 the sweep names levels (a side registered a whole level off lands on observed cartilage, but
 on the wrong one), the waypoint must lie no nearer the sternum than where the sweep shows both
@@ -33,7 +34,7 @@ from ribpath.geometry import kabsch
 from ribpath.scene import Path, Waypoint
 
 from .params import TransferParams
-from .window import Window, check
+from .window import Probe, Window, check
 
 # the flags that make a waypoint unsafe ('non_rigid' only warns: the fit is still the best one)
 UNSAFE = {
@@ -201,6 +202,29 @@ def _window_flags(win: Window) -> list[str]:
     return ["central_bone"] if win.clearance_mm < 0 else []
 
 
+def seek_window(
+    tree: cKDTree,
+    at: np.ndarray,
+    beam: np.ndarray,
+    aperture: np.ndarray,
+    probe: Probe,
+    reach_mm: float,
+    step_mm: float = 0.5,
+) -> float | None:
+    """The shortest move along the aperture (mm, signed, in ``step_mm`` steps up to
+    ``reach_mm``) that takes a probe the patient's cloud shows off its window at ``at`` to
+    where it shows one, with no window flag; None where none is within reach. The planning
+    rule puts the template's waypoint at a share of each cartilage, and the patient's window
+    need not be there: beside the sternum the space narrows, and a millimetre along it decides
+    whether the aperture's end lies on bone."""
+    along = aperture / np.linalg.norm(aperture)
+    for d in np.arange(step_mm, reach_mm + 1e-9, step_mm):
+        for s in (d, -d):
+            if not _window_flags(check(tree, at + s * along, beam, aperture, probe)):
+                return float(s)
+    return None
+
+
 def jacobian_det(warp: Callable[[np.ndarray], np.ndarray], at: np.ndarray, step: float) -> float:
     """Determinant of the map's Jacobian at ``at`` by central differences ``step`` mm wide:
     below zero the field folds over there (it turns space inside out)."""
@@ -253,6 +277,7 @@ def transfer(
         attrs.pop("shift_mm", None)
         attrs.pop("slide_mm", None)
         attrs.pop("beyond_sweep_mm", None)
+        attrs.pop("search_mm", None)
         if len(idx) >= 3:
             m = kabsch(template[idx], moved[idx])
             fit = np.sqrt(
@@ -303,6 +328,19 @@ def transfer(
                     move = min(move, local.slide_mm)
                     position = position + move * along
                     attrs["slide_mm"] = round(move, 3)
+        if (
+            local.search_mm > 0
+            and patient_tree is not None
+            and beam is not None
+            and aperture is not None
+            and _window_flags(check(patient_tree, position, beam, aperture, probe))
+        ):
+            move = seek_window(patient_tree, position, beam, aperture, probe, local.search_mm)
+            if move is not None:
+                position = position + move * aperture / np.linalg.norm(aperture)
+                attrs["search_mm"] = round(move, 3)
+        if aperture is not None and len(seen) == 2:
+            along = aperture / np.linalg.norm(aperture)
             if all(len(x) >= EXTENT_POINTS for x in seen):
                 if (
                     position @ along
@@ -348,9 +386,11 @@ def transfer(
                     bracketed=win.bracketed,
                 )
                 flags += _window_flags(win)
-                if ("shift_mm" in attrs or "slide_mm" in attrs) and not check(
-                    patient_tree, placed, beam, aperture, probe
-                ).centre_clear:  # the registration's centre line on P_us bone: or it slid
+                moved_by = ("shift_mm", "slide_mm", "search_mm")
+                if (
+                    any(k in attrs for k in moved_by)
+                    and not check(patient_tree, placed, beam, aperture, probe).centre_clear
+                ):  # the registration's centre line on P_us bone: or it slid
                     flags.append("refined_off_bone")
             else:
                 flags.append("no_direction")

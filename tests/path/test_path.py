@@ -241,6 +241,51 @@ def test_observed_bone_in_the_beam_beside_its_centre_line_flags_the_waypoint(reg
         assert w0.safe is not flagged
 
 
+def test_a_waypoint_the_sweep_shows_shadowed_moves_along_its_space_into_the_window(
+    registry, subject
+):
+    """Bone the sweep shows under the medial end of a waypoint's aperture, beyond its central
+    half: too much of the aperture shadowed. The transfer moves the waypoint out along its
+    space, by the least that clears the shadow and within ``search_mm``, and it is safe there;
+    without the search it stays flagged, and where the sweep shows it in its window it never
+    moves."""
+    from ribpath_path.window import probe_frame
+
+    template, patient, truth_map = subject
+    face = swept_face(patient)
+    plain = _transfer(registry, template, patient, truth_map)["waypoints"].waypoints
+    assert not any("search_mm" in w.attrs for w in plain)
+    i = next(k for k, w in enumerate(plain) if w.id == "L45-2")
+    at = plain[i]
+    frame = probe_frame(at.direction, np.asarray(at.attrs["aperture"]))
+    spacing = np.median(cKDTree(face.points).query(face.points, k=2)[0][:, 1])
+    u, v, d = np.meshgrid(
+        np.arange(-30.0, -10.5, spacing), np.arange(-2.0, 2.01, spacing), np.arange(8, 20, spacing)
+    )
+    bone = at.position + np.stack([u.ravel(), v.ravel(), d.ravel()], 1) @ frame
+    sternum = {n: v for v, n in label_names(face).items()}["sternum"]
+    cloud = labelled_points(
+        np.concatenate([face.points, bone]),
+        np.concatenate([face.point_data["label"], np.full(len(bone), sternum)]),
+        label_names(face),
+    )
+    kept, moved = (
+        _transfer(registry, template, patient, truth_map, cloud, max_shadow=0.2, search_mm=s)[
+            "waypoints"
+        ].waypoints[i]
+        for s in (0.0, 3.0)
+    )
+    assert "shadowed" in kept.attrs["flags"] and not kept.safe
+    step = (moved.position - kept.position) @ frame.T
+    assert 0 < step[0] <= 3.0 and np.allclose(step[1:], 0, atol=1e-4)  # out along the space
+    assert moved.attrs["search_mm"] == pytest.approx(step[0], abs=1e-3)
+    assert moved.safe and moved.attrs["shadow"] <= 0.2
+    half = _transfer(
+        registry, template, patient, truth_map, cloud, max_shadow=0.2, search_mm=step[0] - 0.5
+    )["waypoints"].waypoints[i]
+    assert not half.safe and "search_mm" not in half.attrs  # the least move that clears it
+
+
 def test_a_speck_of_false_cartilage_in_the_beam_is_no_bone(registry, subject):
     """Five points over 2 mm in the beam slab, apart from any cartilage: a speck a few frames'
     false cartilage leaves in P_us. The window check does not count it (it would flag a
@@ -303,8 +348,9 @@ def test_the_transfer_puts_each_waypoint_where_the_sweep_shows_its_space(registr
         "transform": off,
         "fixed": swept_face(patient),
     }
-    kept = _run(registry, "transfer.local-rigid", inputs, refine_mm=0.0, slide_mm=0.0)["waypoints"]
-    moved = _run(registry, "transfer.local-rigid", inputs, slide_mm=0.0)["waypoints"]
+    fixed = {"slide_mm": 0.0, "search_mm": 0.0}  # the refinement's move alone
+    kept = _run(registry, "transfer.local-rigid", inputs, refine_mm=0.0, **fixed)["waypoints"]
+    moved = _run(registry, "transfer.local-rigid", inputs, **fixed)["waypoints"]
     before, after = errors(kept), errors(moved)
     assert all("shift_mm" in w.attrs for w in moved.waypoints)
     assert np.allclose(after[:, 0], before[:, 0], atol=1e-6)  # nothing along the space
@@ -323,7 +369,7 @@ def test_the_transfer_puts_each_waypoint_where_the_sweep_shows_its_space(registr
         registry,
         "transfer.local-rigid",
         {**inputs, "fixed": swept_face(patient, keep)},
-        slide_mm=0.0,
+        **fixed,
     )["waypoints"]
     for w, k in zip(unseen.waypoints, kept.waypoints, strict=True):
         if w.side == "L" and "3" in w.space:  # one bounding cartilage unseen: left as it was
