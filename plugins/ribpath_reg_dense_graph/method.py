@@ -93,14 +93,20 @@ def _hood(
     i: int, graph: Any, tree: cKDTree, start: np.ndarray, ok: np.ndarray, p: DenseGraphParams
 ) -> np.ndarray:
     """Nodes of node ``i``'s local fit: its ``rings``-ring and every node within ``local_mm``,
-    the supported ones only when there are enough; the radius grows in 5 mm steps (up to
-    ``MAX_LOCAL_MM``) until the nodes spread ``min_spread_mm`` (RMS) off their main line, since
-    a chain alone leaves the roll about it undefined."""
+    the supported ones only; the radius grows in 5 mm steps (up to ``MAX_LOCAL_MM``) until it
+    holds four of them and they spread ``min_spread_mm`` (RMS) off their main line, since a
+    chain alone leaves the roll about it undefined. Past the end of what the sweep saw, a node
+    thus moves as the nearest seen part does, not as its unsupported neighbours, which the SOM
+    drew into the seen part."""
     radius = p.local_mm
     while True:
         hood = np.union1d(graph.ring(i, p.rings), tree.query_ball_point(start[i], radius))
-        held = hood[ok[hood]]  # unsupported nodes follow their supported neighbours
-        hood = held if len(held) >= 4 else hood
+        held = hood[ok[hood]]
+        if len(held) >= 4:
+            hood = held
+        elif radius < MAX_LOCAL_MM:
+            radius += 5.0
+            continue
         spread = np.linalg.svd(start[hood] - start[hood].mean(0), compute_uv=False)[1]
         if spread / np.sqrt(len(hood)) >= p.min_spread_mm or radius >= MAX_LOCAL_MM:
             return hood

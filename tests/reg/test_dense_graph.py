@@ -58,15 +58,17 @@ def sternal_half():
 
 def test_a_sweep_of_the_sternal_half_does_not_squeeze_the_template_into_it(sternal_half) -> None:
     """A sweep that stopped short of the cartilages' lateral ends leaves those ends open: the
-    template's branches are cut as long as the sweep saw them, and both maps end alike there.
-    The dense graph then does no worse than the alignment here (0.93 times its error); with
+    template's branches are cut as long as the sweep saw them, both maps end alike there, and
+    the nodes past the cut move as the nearest part the sweep saw does. The dense graph then
+    beats the alignment here (0.79 times its error). While those nodes' local fits took in
+    only their own kind, which the SOM had drawn into the seen part, it was 0.93 times; with
     the whole template in the P_ct fit, G_us crowded into the part the sweep saw while G_ct
     spread over each whole cartilage, and the waypoints were pulled medially (1.76 times,
     and 2.35 times while unsupported nodes were still best-matching units of the P_us fit)."""
     before = _error(sternal_half["initial"], sternal_half)
     out = run_dense_graph(sternal_half, DenseGraphParams(seed=3))
     after = _error(out["transform"], sternal_half)
-    assert after < before, (before, after)
+    assert after < 0.85 * before, (before, after)
 
 
 def test_a_sweep_short_of_only_the_tips_leaves_almost_every_node_in(pair) -> None:
