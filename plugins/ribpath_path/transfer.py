@@ -8,14 +8,15 @@ points. The waypoint is then moved across its space and in depth to where the pa
 shows its two bounding cartilages (a translation fit of each, never along the space, which a
 sweep's fronts of the cartilages cannot tell). Along the space it moves out only where the
 sweep shows a bounding cartilage reaching farther than the registration put its end, by the
-waypoint's share of the registered length. Where the patient's cloud shows the probe off
-its window there, the waypoint moves along its space, by little, to the nearest place that
-cloud shows one. Each waypoint is checked against the patient's cloud: both bounding
-cartilages must be observed near it (support), by the patient's points of the same level where
-the sweep names levels (a side registered a whole level off lands on observed cartilage, but
-on the wrong one), the waypoint must lie no nearer the sternum than where the sweep shows both
-bounding cartilages begin (nearer, the sweep shows no gap, and the cartilages converge on the
-sternum), and the probe must look through the window, with no observed bone in the
+waypoint's share of the registered length. Where the patient's cloud shows too much of the
+probe's aperture on bone there, the waypoint moves along its space, by little, to the nearest
+place that cloud shows it in its window. Each waypoint is checked against the patient's
+cloud: both bounding cartilages must be observed near it (support), by the patient's points of
+the same level where the sweep names levels (a side registered a whole level off lands on
+observed cartilage, but on the wrong one), the waypoint must lie no nearer the sternum than
+where the sweep shows both bounding cartilages begin (nearer, the sweep shows no gap, and the
+cartilages converge on the sternum), and the probe must look through the window, with no
+observed bone in the
 (widened) beam under the central half of its aperture: the sweep sees a cartilage's front, and
 its unseen depth lies beside the bone it shows. That check can be told to count P_us bone
 only on pieces of some size, so that a speck of false cartilage in a space is no bone.
@@ -212,11 +213,11 @@ def seek_window(
     step_mm: float = 0.5,
 ) -> float | None:
     """The shortest move along the aperture (mm, signed, in ``step_mm`` steps up to
-    ``reach_mm``) that takes a probe the patient's cloud shows off its window at ``at`` to
-    where it shows one, with no window flag; None where none is within reach. The planning
-    rule puts the template's waypoint at a share of each cartilage, and the patient's window
-    need not be there: beside the sternum the space narrows, and a millimetre along it decides
-    whether the aperture's end lies on bone."""
+    ``reach_mm``) that takes a probe whose aperture the patient's cloud shows too much on bone
+    at ``at`` to where it shows the probe in its window, with no window flag; None where none
+    is within reach. The planning rule puts the template's waypoint at a share of each
+    cartilage, and the patient's window need not be there: where the space curves or narrows,
+    a millimetre along it decides how much of the aperture's ends lies on bone."""
     along = aperture / np.linalg.norm(aperture)
     for d in np.arange(step_mm, reach_mm + 1e-9, step_mm):
         for s in (d, -d):
@@ -333,8 +334,8 @@ def transfer(
             and patient_tree is not None
             and beam is not None
             and aperture is not None
-            and _window_flags(check(patient_tree, position, beam, aperture, probe))
-        ):
+            and _window_flags(check(patient_tree, position, beam, aperture, probe)) == ["shadowed"]
+        ):  # a move along the space changes what lies under the aperture's ends, not the gap
             move = seek_window(patient_tree, position, beam, aperture, probe, local.search_mm)
             if move is not None:
                 position = position + move * aperture / np.linalg.norm(aperture)

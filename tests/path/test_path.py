@@ -248,7 +248,9 @@ def test_a_waypoint_the_sweep_shows_shadowed_moves_along_its_space_into_the_wind
     half: too much of the aperture shadowed. The transfer moves the waypoint out along its
     space, by the least that clears the shadow and within ``search_mm``, and it is safe there;
     without the search it stays flagged, and where the sweep shows it in its window it never
-    moves."""
+    moves. A cartilage edge in the beam beside the centre line (``central_bone``) is no shadow:
+    a move along the space would only step past the edge the sweep saw, whose unseen depth the
+    beam still grazes, so that waypoint stays where it is, flagged."""
     from ribpath_path.window import probe_frame
 
     template, patient, truth_map = subject
@@ -259,31 +261,38 @@ def test_a_waypoint_the_sweep_shows_shadowed_moves_along_its_space_into_the_wind
     at = plain[i]
     frame = probe_frame(at.direction, np.asarray(at.attrs["aperture"]))
     spacing = np.median(cKDTree(face.points).query(face.points, k=2)[0][:, 1])
-    u, v, d = np.meshgrid(
-        np.arange(-30.0, -10.5, spacing), np.arange(-2.0, 2.01, spacing), np.arange(8, 20, spacing)
-    )
-    bone = at.position + np.stack([u.ravel(), v.ravel(), d.ravel()], 1) @ frame
     sternum = {n: v for v, n in label_names(face).items()}["sternum"]
-    cloud = labelled_points(
-        np.concatenate([face.points, bone]),
-        np.concatenate([face.point_data["label"], np.full(len(bone), sternum)]),
-        label_names(face),
-    )
-    kept, moved = (
-        _transfer(registry, template, patient, truth_map, cloud, max_shadow=0.2, search_mm=s)[
-            "waypoints"
-        ].waypoints[i]
-        for s in (0.0, 3.0)
-    )
+
+    def with_bone(u0: float, u1: float, v0: float, v1: float):
+        """The face plus a block of bone in the probe's frame: along the aperture u0..u1,
+        across it v0..v1, 8-20 mm along the beam."""
+        u, v, d = np.meshgrid(
+            np.arange(u0, u1, spacing), np.arange(v0, v1, spacing / 2), np.arange(8, 20, spacing)
+        )
+        bone = at.position + np.stack([u.ravel(), v.ravel(), d.ravel()], 1) @ frame
+        return labelled_points(
+            np.concatenate([face.points, bone]),
+            np.concatenate([face.point_data["label"], np.full(len(bone), sternum)]),
+            label_names(face),
+        )
+
+    def carried(cloud, reach: float):
+        out = _transfer(
+            registry, template, patient, truth_map, cloud, max_shadow=0.2, search_mm=reach
+        )
+        return out["waypoints"].waypoints[i]
+
+    shadowing = with_bone(-30.0, -10.5, -2.0, 2.01)
+    kept, moved = (carried(shadowing, reach) for reach in (0.0, 3.0))
     assert "shadowed" in kept.attrs["flags"] and not kept.safe
     step = (moved.position - kept.position) @ frame.T
     assert 0 < step[0] <= 3.0 and np.allclose(step[1:], 0, atol=1e-4)  # out along the space
     assert moved.attrs["search_mm"] == pytest.approx(step[0], abs=1e-3)
     assert moved.safe and moved.attrs["shadow"] <= 0.2
-    half = _transfer(
-        registry, template, patient, truth_map, cloud, max_shadow=0.2, search_mm=step[0] - 0.5
-    )["waypoints"].waypoints[i]
-    assert not half.safe and "search_mm" not in half.attrs  # the least move that clears it
+    short = carried(shadowing, step[0] - 0.5)
+    assert not short.safe and "search_mm" not in short.attrs  # the least move that clears it
+    edge = carried(with_bone(8.5, 9.5, 2.6, 3.4), 3.0)  # 1.5 mm along would step past it
+    assert edge.attrs["flags"] == ["central_bone"] and "search_mm" not in edge.attrs
 
 
 def test_a_speck_of_false_cartilage_in_the_beam_is_no_bone(registry, subject):
