@@ -80,9 +80,9 @@ class TransferParams(ProbeParams):
         1.5,
         ge=0,
         le=20,
-        description="where the patient's cloud shows the probe off its window, move the "
-        "waypoint along its space, by at most this, to the nearest place it shows one "
-        "(0: never)",
+        description="where the patient's cloud shows too much of the probe's aperture on bone, "
+        "move the waypoint along its space, by at most this, to the nearest place it shows "
+        "the probe in its window (0: never)",
     )
     start_margin_mm: float = Field(
         1.0,

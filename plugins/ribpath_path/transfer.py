@@ -16,10 +16,10 @@ the same level where the sweep names levels (a side registered a whole level off
 observed cartilage, but on the wrong one), the waypoint must lie no nearer the sternum than
 where the sweep shows both bounding cartilages begin (nearer, the sweep shows no gap, and the
 cartilages converge on the sternum), and the probe must look through the window, with no
-observed bone in the
-(widened) beam under the central half of its aperture: the sweep sees a cartilage's front, and
-its unseen depth lies beside the bone it shows. That check can be told to count P_us bone
-only on pieces of some size, so that a speck of false cartilage in a space is no bone.
+observed bone in the (widened) beam under the central half of its aperture: the sweep sees a
+cartilage's front, and its unseen depth lies beside the bone it shows. That check can be told
+to count P_us bone only on pieces of some size, so that a speck of false cartilage in a space
+is no bone.
 """
 
 from __future__ import annotations
