@@ -211,18 +211,19 @@ def seek_window(
     probe: Probe,
     reach_mm: float,
     step_mm: float = 0.5,
-) -> float | None:
-    """The shortest move along the aperture (mm, signed, in ``step_mm`` steps up to
-    ``reach_mm``) that takes a probe whose aperture the patient's cloud shows too much on bone
-    at ``at`` to where it shows the probe in its window, with no window flag; None where none
-    is within reach. The planning rule puts the template's waypoint at a share of each
-    cartilage, and the patient's window need not be there: where the space curves or narrows,
-    a millimetre along it decides how much of the aperture's ends lies on bone."""
+) -> tuple[np.ndarray, float, Window] | None:
+    """The place, signed move along the aperture (mm, in ``step_mm`` steps up to ``reach_mm``)
+    and window of the nearest place where the patient's cloud shows a probe, whose aperture it
+    shows too much on bone at ``at``, in its window with no window flag; None where none is
+    within reach. The planning rule puts the template's waypoint at a share of each cartilage,
+    and the patient's window need not be there: where the space curves or narrows, a
+    millimetre along it decides how much of the aperture's ends lies on bone."""
     along = aperture / np.linalg.norm(aperture)
     for d in np.arange(step_mm, reach_mm + 1e-9, step_mm):
         for s in (d, -d):
-            if not _window_flags(check(tree, at + s * along, beam, aperture, probe)):
-                return float(s)
+            win = check(tree, at + s * along, beam, aperture, probe)
+            if not _window_flags(win):
+                return at + s * along, float(s), win
     return None
 
 
@@ -329,17 +330,15 @@ def transfer(
                     move = min(move, local.slide_mm)
                     position = position + move * along
                     attrs["slide_mm"] = round(move, 3)
-        if (
-            local.search_mm > 0
-            and patient_tree is not None
-            and beam is not None
-            and aperture is not None
-            and _window_flags(check(patient_tree, position, beam, aperture, probe)) == ["shadowed"]
-        ):  # a move along the space changes what lies under the aperture's ends, not the gap
-            move = seek_window(patient_tree, position, beam, aperture, probe, local.search_mm)
-            if move is not None:
-                position = position + move * aperture / np.linalg.norm(aperture)
-                attrs["search_mm"] = round(move, 3)
+        win = None  # the window P_us shows at the waypoint's final place
+        if patient_tree is not None and beam is not None and aperture is not None:
+            win = check(patient_tree, position, beam, aperture, probe)
+            # a move along the space changes what lies under the aperture's ends, not the gap
+            if local.search_mm > 0 and _window_flags(win) == ["shadowed"]:
+                found = seek_window(patient_tree, position, beam, aperture, probe, local.search_mm)
+                if found is not None:
+                    position, move, win = found
+                    attrs["search_mm"] = round(move, 3)
         if aperture is not None and len(seen) == 2:
             along = aperture / np.linalg.norm(aperture)
             if all(len(x) >= EXTENT_POINTS for x in seen):
@@ -376,8 +375,7 @@ def transfer(
                 flags.append("unsupported")
             elif level_support < local.min_support:
                 flags.append("other_level")
-            if beam is not None and aperture is not None:
-                win = check(patient_tree, position, beam, aperture, probe)
+            if win is not None:
                 attrs.update(  # clearance None: no bone under the aperture at all
                     clearance_mm=round(win.clearance_mm, 3)
                     if np.isfinite(win.clearance_mm)

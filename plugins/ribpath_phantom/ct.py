@@ -50,9 +50,8 @@ def _paint_tubes(
         for a, c in zip(i0 - b0, i1 - b0, strict=True):
             inside[a[0] : c[0], a[1] : c[1], a[2] : c[2]] = True
         # the voxels of the tube's boxes, each once, in the volume's order
-        where = np.array(np.nonzero(inside)) + b0[:, None]
-        index = np.ravel_multi_index(tuple(where), labels.shape)
-        kz, ky, kx = np.unravel_index(index, labels.shape)
+        kz, ky, kx = np.array(np.nonzero(inside)) + b0[:, None]
+        index = np.ravel_multi_index((kz, ky, kx), labels.shape)
         pts = np.stack([axes[0][kx], axes[1][ky], axes[2][kz]], -1)
         e, _, _ = tube.locate(pts)
         near = e < h
