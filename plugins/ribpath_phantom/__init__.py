@@ -50,6 +50,11 @@ class PatientParams(PhantomParams):
     yaw_deg: float = Field(15.0, ge=0, le=180, description="pose: turn about the vertical (deg)")
     ct: bool = Field(False, description="also write the patient's CT (for debugging)")
     frames: int = Field(2400, ge=0, le=20_000, description="sweep frames at 30 fps (0: no sweep)")
+    bmode: bool = Field(
+        True,
+        description="simulate the sweep's B-mode frames (off: black frames with the same poses, "
+        "masks and classes, without the costliest step; for work on true masks)",
+    )
     pressure_mm: float = Field(
         1.5, ge=0, le=5, description="probe pressed into the skin by up to this much (mm)"
     )

@@ -75,6 +75,7 @@ def run_patient(inputs: Mapping[str, Any], p: PatientParams) -> dict[str, Any]:
             noise_mm=p.tracking_noise_mm,
             noise_deg=p.tracking_noise_deg,
             tracking_rng=np.random.default_rng([p.seed, 4]),
+            images=p.bmode,
         )
         nodes += [
             Node("sweep", "sweep", sim.sweep, "patient"),

@@ -34,11 +34,13 @@ def simulate_sweep(
     noise_deg: float = 0.0,
     probe: Probe | None = None,
     tracking_rng: np.random.Generator | None = None,
+    images: bool = True,
 ) -> SimulatedSweep:
     """Scan ``anatomy`` (posed by ``pose`` in the robot frame) with ``frames`` frames.
 
     ``rng`` draws the images (settings, speckle), ``tracking_rng`` the tracking noise, so turning
-    the noise on or off leaves the images as they were."""
+    the noise on or off leaves the images as they were. Without ``images`` the frames stay
+    black (the B-mode simulation is most of the time) and the rest is as with them."""
     probe = probe or Probe()
     track = tracking_rng or np.random.default_rng(0)
     acq = acquire(
@@ -46,13 +48,14 @@ def simulate_sweep(
     )
     settings = Settings.sample(rng)
     n = len(acq.timestamps)
-    images = np.empty((n, probe.height_px, probe.width_px), np.uint8)
-    masks = np.empty_like(images)
+    bmode_frames = np.zeros((n, probe.height_px, probe.width_px), np.uint8)
+    masks = np.empty_like(bmode_frames)
     classes = np.empty(n, np.int64)
     for start in range(0, n, BATCH):
         part = slice(start, min(n, start + BATCH))
         labels = label_frames(anatomy, probe, acq.image_to_body[part])
-        images[part] = bmode(labels, probe, settings, rng)
+        if images:
+            bmode_frames[part] = bmode(labels, probe, settings, rng)
         masks[part], classes[part] = masks_and_classes(labels, probe)
     # PLUS's ImageToProbe maps pixel indices to probe millimetres, so the spacing sits in it
     pixels = probe.image_to_probe() @ np.diag([*probe.spacing, 1.0, 1.0])
@@ -67,7 +70,7 @@ def simulate_sweep(
     # the protocol's record of which intercostal space each lateral line followed
     fields = {"IntercostalSpace": acq.spaces}
     poses, stamps = acq.image_to_reference, acq.timestamps
-    sweep = Sweep(images, poses, stamps, probe.spacing, meta, fields)
+    sweep = Sweep(bmode_frames, poses, stamps, probe.spacing, meta, fields)
     mask_meta = {"ribpath_MaskValues": " ".join(f"{k}={v}" for k, v in MASK_VALUES.items())}
     mask_sweep = Sweep(masks, poses, stamps, probe.spacing, mask_meta, fields)
     names = [CLASSES[c] for c in classes]

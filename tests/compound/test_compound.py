@@ -152,7 +152,7 @@ def patient():
     from ribpath.registry import Registry
 
     reg = Registry(only=["ribpath_phantom"])
-    return run_source(reg, "phantom.patient", {"seed": 5, "frames": 1600}, "test")
+    return run_source(reg, "phantom.patient", {"seed": 5, "frames": 1600, "bmode": False}, "test")
 
 
 @pytest.fixture(scope="module")

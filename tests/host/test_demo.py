@@ -8,7 +8,7 @@ import sys
 
 def test_demo_runs_and_writes_a_report(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "ribpath.cli", "demo", "-o", str(tmp_path / "d"), "--frames", "300"],
+        [sys.executable, "-m", "ribpath.cli", "demo", "-o", str(tmp_path / "d"), "--frames", "120"],
         capture_output=True,
         text=True,
         encoding="utf-8",

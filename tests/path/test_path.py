@@ -581,10 +581,21 @@ def _strip_seconds(value):
 
 
 def test_benchmark_gives_the_same_json_locally_and_on_a_dask_local_cluster(tmp_path):
+    from importlib.resources import files
+
     from ribpath.cli import main
 
+    # the executors are under test, not the CT: extract it on a 2 mm grid (a quarter of the time)
+    default = (files("ribpath") / "pipelines" / "default.toml").read_text(encoding="utf-8")
+    coarse = default.replace(
+        'method = "ct.threshold"\n', 'method = "ct.threshold"\nparams = { working_mm = 2.0 }\n'
+    )
+    assert coarse != default
+    (tmp_path / "coarse.toml").write_text(coarse, encoding="utf-8")
     common = [
         "benchmark",
+        "--pipeline",
+        str(tmp_path / "coarse.toml"),
         "--templates",
         "1",
         "--patients",

@@ -143,6 +143,22 @@ def test_same_seed_same_frames():
     assert np.array_equal(a.image_to_reference, b.image_to_reference)
 
 
+def test_a_sweep_without_bmode_frames_has_the_same_poses_masks_and_classes():
+    reg = Registry(only={"ribpath_phantom"})
+    values = {"seed": 3, "frames": 20}
+    full = run_source(reg, "phantom.patient", values)
+    bare = run_source(reg, "phantom.patient", {**values, "bmode": False})
+    assert full.get("sweep").data.frames.any() and not bare.get("sweep").data.frames.any()
+    for name in ("sweep", "gt_sweep_masks"):
+        a, b = full.get(name).data, bare.get(name).data
+        assert np.array_equal(a.image_to_reference, b.image_to_reference)
+        assert np.array_equal(a.timestamps, b.timestamps) and a.meta == b.meta
+    assert np.array_equal(
+        full.get("gt_sweep_masks").data.frames, bare.get("gt_sweep_masks").data.frames
+    )
+    assert full.get("gt_sweep_classes").data == bare.get("gt_sweep_classes").data
+
+
 def test_tracking_noise_and_temporal_offset_change_only_the_recorded_poses():
     reg = Registry(only={"ribpath_phantom"})
     base = {"seed": 4, "frames": 30, "tracking_noise_mm": 0, "tracking_noise_deg": 0}

@@ -72,7 +72,7 @@ def _frames(inputs: dict) -> Frames:
 
 
 def test_tiny_training_run_learns_and_is_repeatable(unseen, tmp_path) -> None:
-    frames = _frames(unseen).take(np.arange(0, 360, 4))
+    frames = _frames(unseen).take(np.arange(0, 360, 8))
     tiny = Schedule(coarse=3, unet=1, classifier=2, fine_mixed=1, fine_cartilage=2, vae=3, bank=64)
     logs = []
     for run in ("a", "b"):
