@@ -1,6 +1,6 @@
 """Non-rigid CPD: registration.cpd vs pycpd and probreg, same input, same machine, one run.
 
-    python benchmarks/bench_cpd.py [--points 1500] [--large 30000] [--repeats 3]
+    python benchmarks/bench_cpd.py [--points 1500] [--large 30000] [--repeats 3] [--set P=V ...]
 
 Input: probreg's face-x -> face-y (23,728 points, rows correspond), ../shared/data/peers/.
 The peers run with their default parameters on a common subsample of ``--points`` rows (at the
@@ -12,7 +12,8 @@ differ, as two scans' would. Errors: ``row``, the mean distance of each moved po
 corresponding fixed point; ``surface``, the mean distance of each moved point to the nearest
 point of the whole fixed cloud. The subsample rows are timed ``--repeats`` times each, in turn,
 and give the median (the first call of each also loads its code). ``--large`` also times
-ribpath at that many points per cloud.
+ribpath at that many points per cloud. ``--set`` changes a ``registration.cpd`` parameter for
+every ribpath row (the peers keep their defaults).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 import pyvista as pv
 from scipy.spatial import cKDTree
 
+from ribpath.pipeline import parse_sets
 from ribpath.registry import Registry
 from ribpath_reg_cpd import CpdParams
 from ribpath_reg_cpd.cpd import cpd_nonrigid, farthest_subsample
@@ -68,7 +70,9 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=1500)
     ap.add_argument("--large", type=int, default=30000)
     ap.add_argument("--repeats", type=int, default=3, help="timed runs on the subsample")
+    ap.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE")
     args = ap.parse_args()
+    sets = parse_sets(args.set)
     x = np.loadtxt(PEERS / "probreg-face-x.txt")
     y = np.loadtxt(PEERS / "probreg-face-y.txt")
     rows = np.random.default_rng(0).choice(len(x), args.points, replace=False)
@@ -80,7 +84,8 @@ def main() -> None:
         row = float(np.linalg.norm(moved - target, axis=1).mean())
         return row, float(fixed.query(moved, workers=-1)[0].mean())
 
-    params = {k: getattr(CpdParams(), k) for k in CPD_ARGS}
+    chosen = CpdParams(**sets)
+    params = {k: getattr(chosen, k) for k in CPD_ARGS}
 
     def subsampled(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
         t = time.perf_counter()
@@ -89,7 +94,7 @@ def main() -> None:
 
     n = len(x)
     peers = {
-        "ribpath registration.cpd": lambda: ours(reg, xs, ys),
+        "ribpath registration.cpd": lambda: ours(reg, xs, ys, **sets),
         "pycpd 2.0 DeformableRegistration": lambda: pycpd_run(xs, ys),
         "probreg 0.3.8 registration_cpd nonrigid": lambda: probreg_run(xs, ys),
     }
@@ -103,7 +108,7 @@ def main() -> None:
         (name, args.points, *err(moved_by[name], ys), float(np.median(times[name])))
         for name in peers
     ]
-    moved, sec = ours(reg, x, y)
+    moved, sec = ours(reg, x, y, **sets)
     results.append(("ribpath registration.cpd, every point", n, *err(moved, y), sec))
     spread = params["max_points"]
     moved, sec = subsampled(farthest_subsample(x, spread), farthest_subsample(y, spread))
@@ -112,6 +117,8 @@ def main() -> None:
     moved, sec = subsampled(rng.choice(n, 2000, replace=False), rng.choice(n, 2000, replace=False))
     results.append(("ribpath CPD on 2,000 + 2,000 rows that differ", n, *err(moved, y), sec))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
+    if sets:
+        print(f"registration.cpd with {sets}")
     print(
         f"before registration: row error {err(xs, ys)[0]:.3f} (subsample), {err(x, y)[0]:.3f}"
         f" (full); surface {err(x, y)[1]:.3f}"
@@ -131,7 +138,7 @@ def main() -> None:
         big = big + rng.normal(0, 0.3, big.shape)
         target = big + 3.0 * np.sin(big[:, [1, 2, 0]] / 40.0)
         before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        _, sec = ours(reg, big, target)
+        _, sec = ours(reg, big, target, **sets)
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         print(
             f"ribpath at {args.large:,} <-> {args.large:,} points: {sec:.2f} s, "
