@@ -33,7 +33,14 @@ from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
 from ribpath.geometry import kabsch
-from ribpath.pipeline import PipelineConfig, Runner, apply_overrides, jsonable, load_pipeline
+from ribpath.pipeline import (
+    PipelineConfig,
+    Runner,
+    apply_overrides,
+    jsonable,
+    load_pipeline,
+    parse_sets,
+)
 from ribpath.registry import Registry
 from ribpath.scene import Node, Scene, label_names
 from ribpath_cohort.benchmark import (
@@ -56,10 +63,18 @@ def prepared(
     patients: int,
     segmentation: str = SEGMENTATION,
     pipeline: str | None = None,
+    patient_values: dict | None = None,
 ) -> tuple[dict, dict]:
-    """Template and patient scenes of cohort ``seed``, prepared once into ``cache``."""
+    """Template and patient scenes of cohort ``seed``, prepared once into ``cache``;
+    ``patient_values`` sets ``phantom.patient`` parameters (``bmode=false``, for true masks)."""
     c = Cohort.of(
-        seed, templates, patients, methods=(), segmentations=(segmentation,), pipeline=pipeline
+        seed,
+        templates,
+        patients,
+        methods=(),
+        segmentations=(segmentation,),
+        pipeline=pipeline,
+        patient_values=patient_values or {},
     )
     out_t, out_p = {}, {}
     for kind, seeds, make, out in (
@@ -292,6 +307,9 @@ def main() -> None:
     ap.add_argument("--methods", default=ALIGNMENT_ONLY)
     ap.add_argument("--set", action="append", default=[], metavar="STEP.PARAM=VALUE")
     ap.add_argument("--segmentation", default=SEGMENTATION, help="us_segmentation method")
+    ap.add_argument(
+        "--patient-set", action="append", default=[], metavar="PARAM=VALUE", help="phantom.patient"
+    )
     ap.add_argument("--pipeline", help="pipeline TOML file (default: the shipped one)")
     ap.add_argument("--partial", type=float, help="sternal share of each cartilage seen")
     ap.add_argument("--json", help="write every pair's result here")
@@ -316,6 +334,7 @@ def main() -> None:
             a.patients,
             a.segmentation,
             a.pipeline,
+            parse_sets(a.patient_set),
         )
         for t, tp in templates.items():
             for p, pp in patients.items():
