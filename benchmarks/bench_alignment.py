@@ -4,7 +4,7 @@ flags set against the truth: the tool behind the held-out protocol (docs/benchma
     python benchmarks/bench_alignment.py --seeds 3,4 --cache cohorts \
         [--methods alignment-only,registration.dense-graph] [--set alignment.shift_mm=15] \
         [--segmentation usseg.cusnet] [--pipeline FILE] [--partial 0.45] [--json out.json] \
-        [--threads 1]
+        [--patient-set bmode=false] [--threads 1]
 
 A ``--set registration.PARAM=VALUE`` applies to every registration method listed, so list the
 methods that have that parameter.
@@ -16,7 +16,10 @@ as a benchmark's ``prepared/`` (a cohort is prepared once, then every variant re
 sternum), as a sweep that saw only the medial part of each space: the fraction along a cartilage
 is the phantom's own (the ``fraction`` array of its true surface). ``--pipeline FILE`` runs
 every step with that pipeline's parameters (e.g. the segmentation's); keep one ``--cache`` per
-pipeline, since prepared patients are not told apart by it.
+pipeline, since prepared patients are not told apart by it. ``--patient-set`` sets a
+``phantom.patient`` parameter as ``ribpath benchmark``'s does: ``bmode=false`` prepares a
+true-mask cohort without simulating B-mode frames (the same masks and poses; B-mode is 33.8
+of a sweep's 55.2 s per 1,000 frames in benchmarks/bench_sweep.py's table).
 """
 
 from __future__ import annotations
