@@ -142,15 +142,23 @@ def find_sternum(lab: np.ndarray, keep: list[int], body: np.ndarray, h: float) -
 
 
 def sternal_angle(sternum: np.ndarray, h: float) -> int:
-    """Slice index (z) of the sternal angle: where the wide manubrium narrows to the body
-    (the width first falls to a quarter of the way from the body's width to the manubrium's)."""
+    """Slice index (z) of the sternal angle, the manubrium's joint with the body: the waist,
+    the narrowest slice between the manubrium's widest and the body's widest. Without a waist
+    (the width falls all the way to the body's widest), where the width first falls to a
+    quarter of the way from the body's width to the manubrium's."""
     zs = np.flatnonzero(sternum.any(axis=(1, 2)))[::-1]  # superior first (z grows upwards)
     widths = np.array([np.ptp(np.nonzero(sternum[z])[1]) for z in zs], float)
     widths = ndimage.uniform_filter1d(widths, max(1, int(4 / h)))
     n = len(zs)
     upper = slice(0, max(2, int(0.45 * n)))
     top = int(np.argmax(widths[upper]))
-    body = float(np.median(widths[int(0.4 * n) : int(0.75 * n)]))
+    middle = widths[int(0.4 * n) : int(0.75 * n)]
+    if len(middle):
+        peak = max(int(0.4 * n) + int(np.argmax(middle)), top)
+        waist = top + int(np.argmin(widths[top : peak + 1]))
+        if top < waist < peak:
+            return int(zs[waist])
+    body = float(np.median(middle)) if len(middle) else float(widths[-1])
     level = body + 0.25 * (widths[top] - body)
     below = np.flatnonzero(widths[top:] <= level)
     return int(zs[top + below[0]]) if len(below) else int(zs[n // 3])

@@ -195,3 +195,30 @@ def test_the_distance_map_dilation_is_the_ball_dilation(radius):
         _dilate(mask, radius), ndimage.binary_dilation(mask, _ball(radius))
     )
     assert not _dilate(np.zeros((5, 6, 7), bool), radius).any()
+
+
+def _sternum_of(widths_mm: list[float], knots_mm: list[float]) -> np.ndarray:
+    """A sternum mask (z, y, x at 1 mm, z upwards) whose width down from its top follows the
+    piecewise-linear profile ``widths_mm`` at depths ``knots_mm``."""
+    depth = np.arange(int(knots_mm[-1]) + 1)
+    width = np.interp(depth, knots_mm, widths_mm)
+    mask = np.zeros((len(depth) + 10, 12, 80), bool)
+    for d, w in zip(depth, width, strict=True):
+        half = max(1, int(w / 2 + 0.5))
+        mask[len(depth) + 4 - d, 3:9, 40 - half : 40 + half] = True
+    return mask
+
+
+def test_the_sternal_angle_is_the_waist_even_where_the_body_is_as_wide_as_the_manubrium():
+    """The angle numbers every cartilage (the 2nd meets the sternum there): a body nearly as
+    wide as the manubrium must not pull it up the manubrium's taper, a level too high."""
+    from ribpath_ct.extract import sternal_angle
+
+    knots = [0, 15, 55, 80, 120, 150, 170]  # the waist 55 mm below the top
+    wide_body = _sternum_of([20, 56, 28, 47, 47, 30, 8], knots)
+    top = int(np.flatnonzero(wide_body.any(axis=(1, 2))).max())
+    assert abs((top - sternal_angle(wide_body, 1.0)) - 55) <= 3
+    # no waist: the manubrium narrows straight into the body, the quarter-way fall is kept
+    tapering = _sternum_of([50, 56, 40, 34, 30, 20, 8], knots)
+    drop = top - sternal_angle(tapering, 1.0)
+    assert 15 < drop < 80
