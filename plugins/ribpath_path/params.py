@@ -84,12 +84,14 @@ class TransferParams(ProbeParams):
         "move the waypoint along its space, by at most this, to the nearest place it shows "
         "the probe in its window (0: never)",
     )
-    start_margin_mm: float = Field(
-        1.0,
+    start_margin_mm: float | None = Field(
+        None,
         ge=0,
         le=50,
         description="flag 'medial_of_sweep' a waypoint less than this farther from the "
-        "sternum than where the sweep shows both its bounding cartilages begin",
+        "sternum than where the sweep shows both its bounding cartilages begin (unset: half "
+        "the elevation, the half width of the probe's centre line, which nearer the start "
+        "meets the cartilages where they join the sternum)",
     )
     end_reach_mm: float = Field(
         5.0,

@@ -256,6 +256,9 @@ def transfer(
     sweep named no level): the level check.
     """
     probe = local.probe(local.margin_mm)
+    start_margin = (
+        local.elevation_mm / 2 if local.start_margin_mm is None else local.start_margin_mm
+    )
     tree = cKDTree(template)
     bone = None if patient is None else patient[on_pieces(patient, local.min_piece_points)]
     patient_tree = cKDTree(bone) if bone is not None and len(bone) else None
@@ -279,6 +282,7 @@ def transfer(
         attrs.pop("shift_mm", None)
         attrs.pop("slide_mm", None)
         attrs.pop("beyond_sweep_mm", None)
+        attrs.pop("beyond_start_mm", None)
         attrs.pop("search_mm", None)
         if len(idx) >= 3:
             m = kabsch(template[idx], moved[idx])
@@ -342,11 +346,11 @@ def transfer(
         if aperture is not None and len(seen) == 2:
             along = aperture / np.linalg.norm(aperture)
             if all(len(x) >= EXTENT_POINTS for x in seen):
-                if (
-                    position @ along
-                    < max(np.percentile(x @ along, 1) for x in seen) + local.start_margin_mm
-                ):  # the sweep shows no gap there yet, where the cartilages converge on the sternum
-                    flags.append("medial_of_sweep")
+                # how far from where the sweep shows the later of the two cartilages begin
+                beyond_start = position @ along - max(np.percentile(x @ along, 1) for x in seen)
+                attrs["beyond_start_mm"] = round(float(beyond_start), 3)
+                if beyond_start < start_margin:  # the sweep shows no gap there yet, where the
+                    flags.append("medial_of_sweep")  # cartilages converge on the sternum
                 # how far beyond where the sweep shows the first of the two cartilages end
                 beyond = position @ along - min(np.percentile(x @ along, 99) for x in seen)
                 attrs["beyond_sweep_mm"] = round(float(beyond), 3)

@@ -460,6 +460,28 @@ def test_a_waypoint_carried_nearer_the_sternum_than_the_sweep_shows_a_gap_is_uns
     assert not any("medial_of_sweep" in w.attrs["flags"] for w in true)
 
 
+def test_the_sweep_start_margin_is_the_half_width_of_the_probes_centre_line(registry, subject):
+    """Unset, the margin beyond where the sweep shows both cartilages begin is half the
+    probe's elevation: a 10 mm probe's centre line, 5 mm each side, reaches the start (and the
+    sternum the cartilages join there) from every waypoint less than 5 mm beyond it, and only
+    those are flagged; the default 4 mm probe's from none of the true map's, and a margin set
+    to 0 flags none either."""
+    template, patient, truth_map = subject
+    seen = _front_seen(template, truth_map)
+
+    def flagged(**values):
+        out = _transfer(registry, template, patient, truth_map, seen, **values)["waypoints"]
+        beyond = {w.id: w.attrs["beyond_start_mm"] for w in out.waypoints}
+        return {w.id for w in out.waypoints if "medial_of_sweep" in w.attrs["flags"]}, beyond
+
+    wide, beyond = flagged(elevation_mm=10.0)
+    assert wide == {i for i, b in beyond.items() if b < 5.0}
+    assert wide  # the true map puts some first waypoints within 5 mm of the start
+    default, beyond = flagged()
+    assert not default and min(beyond.values()) > TransferParams().elevation_mm / 2
+    assert not flagged(elevation_mm=10.0, start_margin_mm=0.0)[0]
+
+
 def test_a_waypoint_carried_beyond_where_the_sweep_shows_its_space_is_unsafe(registry, subject):
     """A registration 12 mm to the left (LPS +x) carries the left waypoints outwards: the last
     of each left space then lies more than ``end_reach_mm`` beyond where the sweep shows the
