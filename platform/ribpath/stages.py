@@ -11,14 +11,14 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class Params(BaseModel):
     """Base of every method's parameters: unknown names are errors, values are checked;
-    NaN and infinity are refused, and so is a boolean where a number is asked for."""
+    NaN and infinity are refused, and so is a boolean where a number (or none) is asked for."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
@@ -28,11 +28,8 @@ class Params(BaseModel):
         if isinstance(data, dict):
             for name, value in data.items():
                 field = cls.model_fields.get(name)
-                if (
-                    isinstance(value, bool)
-                    and field is not None
-                    and field.annotation in (int, float)
-                ):
+                kinds = set(get_args(field.annotation) or (field.annotation,)) if field else set()
+                if isinstance(value, bool) and kinds & {int, float} and bool not in kinds:
                     raise ValueError(f"{name}: expected a number, got {value}")
         return data
 

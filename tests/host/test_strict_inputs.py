@@ -31,6 +31,13 @@ def _one_line(capsys) -> str:
     return err
 
 
+def test_a_boolean_is_refused_where_a_number_or_none_is_asked_for(registry):
+    method = registry.method("ct.threshold")  # bone_low_hu: a number, or unset (automatic)
+    with pytest.raises(ParamsError, match="bone_low_hu: expected a number"):
+        registry.make_params(method, {"bone_low_hu": True}, "t")
+    assert registry.make_params(method, {"bone_low_hu": None}, "t").bone_low_hu is None
+
+
 def test_two_column_point_files_are_refused(tmp_path, capsys):
     np.savetxt(tmp_path / "a.txt", np.ones((5, 2)))
     with pytest.raises(SceneError, match="N x 3.*add a z column"):
