@@ -11,7 +11,8 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, get_args
+from types import UnionType
+from typing import Any, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -28,7 +29,9 @@ class Params(BaseModel):
         if isinstance(data, dict):
             for name, value in data.items():
                 field = cls.model_fields.get(name)
-                kinds = set(get_args(field.annotation) or (field.annotation,)) if field else set()
+                kind = field.annotation if field else None
+                # a number, or a number or none (``float | None``); not a tuple or dict of them
+                kinds = set(get_args(kind)) if get_origin(kind) in (Union, UnionType) else {kind}
                 if isinstance(value, bool) and kinds & {int, float} and bool not in kinds:
                     raise ValueError(f"{name}: expected a number, got {value}")
         return data

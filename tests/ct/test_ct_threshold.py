@@ -218,7 +218,8 @@ def test_the_sternal_angle_is_the_waist_even_where_the_body_is_as_wide_as_the_ma
     wide_body = _sternum_of([20, 56, 28, 47, 47, 30, 8], knots)
     top = int(np.flatnonzero(wide_body.any(axis=(1, 2))).max())
     assert abs((top - sternal_angle(wide_body, 1.0)) - 55) <= 3
-    # no waist: the manubrium narrows straight into the body, the quarter-way fall is kept
+    # no waist: the manubrium narrows straight into the body, and the quarter-way fall is
+    # kept: from 56 mm wide (15 mm down) a quarter of the way to the body's 32 (the median of
+    # the middle 40-75 %) is 38 mm wide, which the profile reaches 63 mm down
     tapering = _sternum_of([50, 56, 40, 34, 30, 20, 8], knots)
-    drop = top - sternal_angle(tapering, 1.0)
-    assert 15 < drop < 80
+    assert abs((top - sternal_angle(tapering, 1.0)) - 63) <= 3
