@@ -142,22 +142,24 @@ def slide(
     min_points: int,
 ) -> float | None:
     """How far to move a waypoint at ``at`` out along its space (mm along ``along``, which
-    points away from the sternum) where the sweep shows a bounding cartilage reaching farther
-    than its registered points: the registration left that cartilage short, and a waypoint at
-    a share of the registered length moves out by that share of what it lacks. A sweep that
-    stops short of the registered end moves nothing, since a sweep need not reach a
-    cartilage's end. The mean over the two cartilages (``observed``: the sweep's points named
-    each one); None when one has fewer than ``min_points`` points on either side."""
+    points away from the sternum) where the sweep shows a bounding cartilage beginning or
+    reaching farther out than its registered points: the registration left that end of the
+    cartilage short, and a waypoint at a share of the registered length moves out by what
+    each end lacks, weighted by its nearness to that end. A sweep that stops short of the
+    registered end moves nothing, since a sweep need not reach a cartilage's end; nor does
+    one that begins nearer the sternum, where the cartilage merges into the sternum's edge.
+    The mean over the two cartilages (``observed``: the sweep's points named each one); None
+    when one has fewer than ``min_points`` points on either side."""
     moves = []
     for points, seen in zip(registered, observed, strict=True):
         if len(points) < min_points or len(seen) < min_points:
             return None
         start, end = np.percentile(points @ along, [1, 99])
-        reach = np.percentile(seen @ along, 99)
+        begin, reach = np.percentile(seen @ along, [1, 99])
         if end - start <= 0:
             return None
         share = np.clip((at @ along - start) / (end - start), 0.0, 1.0)
-        moves.append(share * max(reach - end, 0.0))
+        moves.append((1 - share) * max(begin - start, 0.0) + share * max(reach - end, 0.0))
     return float(np.mean(moves))
 
 

@@ -40,21 +40,29 @@ def _run(registry, method_id, inputs, **values):
     return out
 
 
-def front_face(surface):
-    """What P_ct holds of the true surface: the front face, outside the sternal notches."""
-    from ribpath_ct.extract import facing_part
+def outside_notches(surface):
+    """Which points of the true surface lie outside the sternal notches, where the sternum's
+    edge hides each cartilage's end."""
     from ribpath_phantom.method import make_anatomy
     from ribpath_phantom.truth import visible_start
 
     anatomy = make_anatomy(SEED)
-    names = label_names(surface)
     labels = np.asarray(surface.point_data["label"])
-    keep = facing_part(surface, np.array([0.0, -1.0, 0.0]), 60.0)
-    for value, name in names.items():
+    keep = np.ones(len(labels), bool)
+    for value, name in label_names(surface).items():
         if name != "sternum":
             start = visible_start(anatomy, anatomy.tubes[f"cartilage_{name}"])
             keep &= ~((labels == value) & (surface.point_data["fraction"] < start))
-    return labelled_points(np.asarray(surface.points)[keep], labels[keep], names)
+    return keep
+
+
+def front_face(surface):
+    """What P_ct holds of the true surface: the front face, outside the sternal notches."""
+    from ribpath_ct.extract import facing_part
+
+    labels = np.asarray(surface.point_data["label"])
+    keep = facing_part(surface, np.array([0.0, -1.0, 0.0]), 60.0) & outside_notches(surface)
+    return labelled_points(np.asarray(surface.points)[keep], labels[keep], label_names(surface))
 
 
 def _plan(registry, template):
@@ -396,6 +404,14 @@ def _along_errors(path, patient):
     )
 
 
+def _sternum_middle(template) -> np.ndarray:
+    """The mean of the template's true sternum points (mm, body frame)."""
+    surface = template.get("gt_cartilage_surface").data
+    names = {n: v for v, n in label_names(surface).items()}
+    labels = np.asarray(surface.point_data["label"])
+    return np.asarray(surface.points)[labels == names["sternum"]].mean(axis=0)
+
+
 def test_waypoints_move_out_along_cartilages_the_sweep_shows_longer(registry, subject):
     """A registration that leaves every cartilage 12 % short (the template shrunk left-right
     about its midline) puts the waypoints medial of the truth. The sweep shows the cartilages
@@ -403,11 +419,7 @@ def test_waypoints_move_out_along_cartilages_the_sweep_shows_longer(registry, su
     off, and the error along the spaces falls by half; a sweep that saw only the sternal half
     of each cartilage shows nothing longer, and nothing moves."""
     template, patient, truth_map = subject
-    sternum = template.get("gt_cartilage_surface").data
-    names = {n: v for v, n in label_names(sternum).items()}
-    middle = np.asarray(sternum.points)[
-        np.asarray(sternum.point_data["label"]) == names["sternum"]
-    ].mean(axis=0)
+    middle = _sternum_middle(template)
     shrink = np.diag([0.88, 1.0, 1.0, 1.0])
     shrink[0, 3] = 0.12 * middle[0]
     short = LinearTransform(truth_map.matrix @ shrink)
@@ -419,9 +431,46 @@ def test_waypoints_move_out_along_cartilages_the_sweep_shows_longer(registry, su
     assert out["metrics"]["slid"] >= len(before) - 2
     surface = patient.get("gt_cartilage_surface").data
     half = np.asarray(surface.point_data["fraction"]) < 0.5
+    names = {n: v for v, n in label_names(surface).items()}
     half |= np.asarray(surface.point_data["label"]) == names["sternum"]
     partial = _transfer(registry, template, patient, short, swept_face(patient, half))
     assert partial["metrics"]["slid"] == 0
+
+
+class _PulledIn:
+    """The true map after every template point moved ``mm`` towards the midline (LPS x):
+    a registration that keeps each cartilage's length but carries it towards the sternum."""
+
+    def __init__(self, truth_map: LinearTransform, midline_x: float, mm: float) -> None:
+        self.truth_map, self.midline_x, self.mm = truth_map, midline_x, mm
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        p = np.array(points, float)
+        p[:, 0] -= self.mm * np.sign(p[:, 0] - self.midline_x)
+        return self.truth_map.apply(p)
+
+
+def test_waypoints_move_out_where_the_sweep_shows_cartilages_beginning_farther_out(
+    registry, subject
+):
+    """A registration that carries every cartilage 4 mm towards the sternum, lengths kept,
+    leaves the waypoints medial of the truth all along each space. The sweep (the face
+    outside the sternal notches, as P_ct holds the template's) shows each cartilage
+    beginning, as well as ending, farther out than the registered one, so the waypoints near
+    the sternum move out by what the sternal end lacks as those near the far end move by what
+    that end lacks: the error along the spaces falls to under a quarter, the first waypoint
+    of each space's (beside the sternum, where the window is narrowest) included, which a
+    move by the far end alone leaves most of the way medial (0.52 and 0.82 of before)."""
+    template, patient, truth_map = subject
+    pulled = _PulledIn(truth_map, float(_sternum_middle(template)[0]), 4.0)
+    seen = swept_face(patient, outside_notches(patient.get("gt_cartilage_surface").data))
+    kept = _transfer(registry, template, patient, pulled, seen, slide_mm=0.0)["waypoints"]
+    out = _transfer(registry, template, patient, pulled, seen)["waypoints"]
+    before, after = _along_errors(kept, patient), _along_errors(out, patient)
+    first = np.array([w.id.endswith("-1") for w in out.waypoints])
+    assert before.mean() < -3.0  # medial of the truth
+    assert np.abs(after).mean() < 0.25 * np.abs(before).mean(), (before, after)
+    assert np.abs(after[first]).mean() < 0.3 * np.abs(before[first]).mean(), (before, after)
 
 
 def _front_seen(template, truth_map):
@@ -445,19 +494,26 @@ def test_a_waypoint_carried_nearer_the_sternum_than_the_sweep_shows_a_gap_is_uns
     registry, subject
 ):
     """A registration 12 mm to the right (LPS -x) carries the left waypoints towards the
-    sternum: the first of each left space then lies nearer it than where the sweep (the
-    front face outside the sternal notches) shows its two cartilages begin, where they
-    converge and the sweep shows no gap, and is flagged ``medial_of_sweep``, unsafe; the
-    right side, carried outwards, and the true map have none."""
+    sternum: with nothing moving them along their spaces (``slide_mm=0``), the first of each
+    left space then lies nearer it than where the sweep (the front face outside the sternal
+    notches) shows its two cartilages begin, where they converge and the sweep shows no gap,
+    and is flagged ``medial_of_sweep``, unsafe; the right side, carried outwards, and the true
+    map have none. With the slide, the same sweep starts move those waypoints back out, to
+    within 2 mm of the truth along their spaces, and the flag has nothing left to flag."""
     template, patient, truth_map = subject
     seen = _front_seen(template, truth_map)
-    out = _transfer(registry, template, patient, _shifted_x(truth_map, -12.0), seen)
-    flagged = {w.id for w in out["waypoints"].waypoints if "medial_of_sweep" in w.attrs["flags"]}
+    right = _shifted_x(truth_map, -12.0)
+    out = _transfer(registry, template, patient, right, seen, slide_mm=0.0)["waypoints"]
+    flagged = {w.id for w in out.waypoints if "medial_of_sweep" in w.attrs["flags"]}
     assert {"L23-1", "L34-1", "L45-1"} <= flagged
     assert all(i.startswith("L") for i in flagged)
-    assert all(w.safe is False for w in out["waypoints"].waypoints if w.id in flagged)
+    assert all(w.safe is False for w in out.waypoints if w.id in flagged)
     true = _transfer(registry, template, patient, truth_map, seen)["waypoints"].waypoints
     assert not any("medial_of_sweep" in w.attrs["flags"] for w in true)
+    slid = _transfer(registry, template, patient, right, seen)["waypoints"]
+    along = dict(zip((w.id for w in slid.waypoints), _along_errors(slid, patient), strict=True))
+    assert all(abs(along[i]) < 2.0 for i in flagged), along
+    assert not any("medial_of_sweep" in w.attrs["flags"] for w in slid.waypoints if w.id in flagged)
 
 
 def test_the_sweep_start_margin_is_the_half_width_of_the_probes_centre_line(registry, subject):
