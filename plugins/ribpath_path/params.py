@@ -98,7 +98,9 @@ class TransferParams(ProbeParams):
         ge=0,
         le=100,
         description="flag 'lateral_of_sweep' a waypoint more than this beyond where the sweep "
-        "shows the first of its two bounding cartilages end",
+        "shows the first of its two bounding cartilages end; where the registered cartilage "
+        "reaches more than this past that end (the sweep stopped short of it), a waypoint "
+        "any way beyond it",
     )
     support_mm: float = Field(
         3.0, gt=0, le=50, description="a moved point is observed when P_us is this near"

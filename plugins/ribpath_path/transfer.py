@@ -285,6 +285,7 @@ def transfer(
         attrs.pop("slide_mm", None)
         attrs.pop("beyond_sweep_mm", None)
         attrs.pop("beyond_start_mm", None)
+        attrs.pop("registered_past_mm", None)
         attrs.pop("search_mm", None)
         if len(idx) >= 3:
             m = kabsch(template[idx], moved[idx])
@@ -353,11 +354,23 @@ def transfer(
                 attrs["beyond_start_mm"] = round(float(beyond_start), 3)
                 if beyond_start < start_margin:  # the sweep shows no gap there yet, where the
                     flags.append("medial_of_sweep")  # cartilages converge on the sternum
-                # how far beyond where the sweep shows the first of the two cartilages end
-                beyond = position @ along - min(np.percentile(x @ along, 99) for x in seen)
+                # how far beyond where the sweep shows the first of the two cartilages end,
+                # and how far the registered cartilage reaches past that end
+                ends = [float(np.percentile(x @ along, 99)) for x in seen]
+                first = int(np.argmin(ends))
+                beyond = position @ along - ends[first]
+                registered = moved[named[first][1]] @ along
                 attrs["beyond_sweep_mm"] = round(float(beyond), 3)
-                if beyond > local.end_reach_mm:  # the sweep shows neither the gap there nor
-                    flags.append("lateral_of_sweep")  # the bone the beam would meet
+                reach = local.end_reach_mm
+                if len(registered):
+                    past = float(np.percentile(registered, 99)) - ends[first]
+                    attrs["registered_past_mm"] = round(past, 3)
+                    if past > reach:  # the sweep stopped short of the cartilage's end
+                        reach = 0.0
+                # past the reach the sweep shows neither the gap nor the bone the beam would
+                # meet, and past a sweep that stopped short nothing beyond its last point
+                if beyond > reach:
+                    flags.append("lateral_of_sweep")
         if np.isfinite(fit) and fit > local.max_fit_mm:
             flags.append("non_rigid")
         if warp is not None:

@@ -135,6 +135,15 @@ def swept_face(patient, keep=None):
     return labelled_points(np.asarray(surface.points)[mask], labels[mask], label_names(surface))
 
 
+def _sternal_half(patient):
+    """What a sweep of the sternal half of each cartilage sees (and the sternum)."""
+    surface = patient.get("gt_cartilage_surface").data
+    names = {n: v for v, n in label_names(surface).items()}
+    half = np.asarray(surface.point_data["fraction"]) < 0.5
+    half |= np.asarray(surface.point_data["label"]) == names["sternum"]
+    return swept_face(patient, half)
+
+
 def _transfer(registry, template, patient, transform, fixed=None, **values):
     return _run(
         registry,
@@ -429,11 +438,7 @@ def test_waypoints_move_out_along_cartilages_the_sweep_shows_longer(registry, su
     assert before.mean() < -2.0  # medial of the truth
     assert np.abs(after).mean() < 0.5 * np.abs(before).mean()
     assert out["metrics"]["slid"] >= len(before) - 2
-    surface = patient.get("gt_cartilage_surface").data
-    half = np.asarray(surface.point_data["fraction"]) < 0.5
-    names = {n: v for v, n in label_names(surface).items()}
-    half |= np.asarray(surface.point_data["label"]) == names["sternum"]
-    partial = _transfer(registry, template, patient, short, swept_face(patient, half))
+    partial = _transfer(registry, template, patient, short, _sternal_half(patient))
     assert partial["metrics"]["slid"] == 0
 
 
@@ -559,6 +564,24 @@ def test_a_waypoint_carried_beyond_where_the_sweep_shows_its_space_is_unsafe(reg
     true = _transfer(registry, template, patient, truth_map, seen)["waypoints"].waypoints
     assert not any("lateral_of_sweep" in w.attrs["flags"] for w in true)
     assert max(w.attrs["beyond_sweep_mm"] for w in true) < TransferParams().end_reach_mm
+
+
+def test_a_sweep_that_stopped_short_grants_no_reach_past_its_last_point(registry, subject):
+    """A sweep of the sternal half of each cartilage ends where the true map puts the
+    registered cartilages on for far more than ``end_reach_mm``: it stopped short, and past
+    its last point of a cartilage it saw neither the gap nor the bone there. Every waypoint
+    beyond that point is flagged ``lateral_of_sweep``, those within the reach included, which
+    a full sweep's end would grant; none before it is."""
+    template, patient, truth_map = subject
+    out = _transfer(registry, template, patient, truth_map, _sternal_half(patient))
+    out = out["waypoints"].waypoints
+    reach = TransferParams().end_reach_mm
+    assert all(w.attrs["registered_past_mm"] > reach for w in out)
+    beyond = {w.id: w.attrs["beyond_sweep_mm"] for w in out}
+    flagged = {w.id for w in out if "lateral_of_sweep" in w.attrs["flags"]}
+    assert flagged == {i for i, b in beyond.items() if b > 0}
+    assert any(0 < b <= reach for b in beyond.values())  # within the reach, flagged anyway
+    assert any(b <= 0 for b in beyond.values())
 
 
 def test_a_waypoint_the_sweep_cannot_confirm_is_unsafe(registry, subject):
